@@ -7,8 +7,11 @@ The scene, in the world = board frame (OpenCV's board frame, mm; z points into t
   depth. Textures are sampled analytically per pixel (ray-plane intersection) with trilinear mip-mapping
   chosen by each pixel's footprint, so the board is area-filtered at any distance and angle;
 * foreground meshes (the object, occluders), ray cast (open3d, :class:`RayCaster`) at pixel centres inside
-  their projected boxes; pixels where the hit mesh changes (silhouette edges) are supersampled 2x2, so
-  edges are anti-aliased;
+  their projected boxes; pixels where the hit mesh changes (silhouette edges) or whose colour differs
+  from a 4-neighbour's by more than ``AA_CONTRAST`` (texture edges, shadow edges) are re-rendered with
+  ``AA_SAMPLES`` x ``AA_SAMPLES`` stratified samples and box-filtered, as a camera integrates light over
+  its pixel area (pixel-centre sampling of sharp procedural textures aliases: 20-24 dB PSNR against a
+  16x supersampled render, which no smooth reconstruction could match);
 * Lambertian shading by one point light plus ambient light, hard shadows of the foreground on the plane.
 
 Pixel convention: OpenCV's (the centre of pixel (i, j) is at image coordinates (i, j)). Board texel
@@ -26,6 +29,8 @@ import numpy as np
 from nerfpose.capture.board import BoardSpec, board_image
 
 TABLE_MM = (900.0, 700.0)  # table size (x, y) around the board centre
+AA_SAMPLES = 4  # samples per pixel side at anti-aliased pixels
+AA_CONTRAST = 4.0 / 255  # display-value difference to a 4-neighbour that marks a pixel for anti-aliasing
 BOARD_PX_PER_MM = 10.0
 TABLE_PX_PER_MM = 2.0
 INK, PAPER = 0.035, 0.80  # linear albedo of the black print and the white paper
@@ -427,8 +432,8 @@ def _shade_hits(cam_from_world, fgs, light, shadows, idx, tri, bary, xyz) -> np.
 
 def _composite_foreground(img: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
                           fgs: list[Foreground], light: Light, shadows: bool) -> None:
-    """Cast the foreground meshes at pixel centres, 2x2 supersample the pixels at silhouette edges and
-    blend them over the plane colour in ``img`` (in place)."""
+    """Cast the foreground meshes at pixel centres, supersample the pixels at silhouette edges and at
+    colour edges (``AA_SAMPLES`` x ``AA_SAMPLES``) and blend them over the plane colour in ``img`` (in place)."""
     from nerfpose.render import projected_box
 
     boxes = [projected_box(K, cam_from_world @ fg.world_from_obj, fg.caster.corners, width, height, margin=3)
@@ -443,26 +448,33 @@ def _composite_foreground(img: np.ndarray, K: np.ndarray, cam_from_world: np.nda
     u, v = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
     idx, _, tri, bary, xyz = _cast_pixels(K, cam_from_world, fgs, u, v, boxes)
     id_img = idx.reshape(h, w)
-    # edge pixels: the hit (which mesh, or none) differs from a 4-neighbour
+    plane_col = img[y0:y1, x0:x1].reshape(-1, 3).copy()
+    sub = plane_col.copy()
+    hit = idx >= 0
+    if hit.any():
+        sub[hit] = _shade_hits(cam_from_world, fgs, light, shadows, idx[hit], tri[hit], bary[hit], xyz[hit])
+    # pixels to anti-alias: the hit (which mesh, or none) differs from a 4-neighbour's (silhouette), or a
+    # foreground pixel's display value differs from a 4-neighbour's by more than AA_CONTRAST
+    srgb = linear_to_srgb(np.clip(sub.reshape(h, w, 3), 0, 1))
+    fg_img = id_img >= 0
     e = np.zeros((h, w), bool)
-    e[:, 1:] |= id_img[:, 1:] != id_img[:, :-1]
-    e[:, :-1] |= id_img[:, 1:] != id_img[:, :-1]
-    e[1:, :] |= id_img[1:, :] != id_img[:-1, :]
-    e[:-1, :] |= id_img[1:, :] != id_img[:-1, :]
-    e = e.ravel()
-    sub = img[y0:y1, x0:x1].reshape(-1, 3)
-    inner = (~e) & (idx >= 0)
-    if inner.any():
-        sub[inner] = _shade_hits(cam_from_world, fgs, light, shadows, idx[inner], tri[inner], bary[inner], xyz[inner])
-    ei = np.nonzero(e)[0]
+    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                 ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+        d = id_img[a] != id_img[b]
+        d |= (fg_img[a] | fg_img[b]) & (np.abs(srgb[a] - srgb[b]).max(axis=-1) > AA_CONTRAST)
+        e[a] |= d
+        e[b] |= d
+    ei = np.nonzero(e.ravel())[0]
     if len(ei):
-        offs = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]])
+        n = AA_SAMPLES
+        g = (np.arange(n) + 0.5) / n - 0.5
+        offs = np.stack(np.meshgrid(g, g, indexing="xy"), axis=-1).reshape(-1, 2)
         us = (u[ei, None] + offs[None, :, 0]).ravel()
         vs = (v[ei, None] + offs[None, :, 1]).ravel()
         sidx, _, stri, sbary, sxyz = _cast_pixels(K, cam_from_world, fgs, us, vs, boxes)
-        col = np.repeat(sub[ei], 4, axis=0)  # plane colour where a sub-sample misses every mesh
-        hit = sidx >= 0
-        if hit.any():
-            col[hit] = _shade_hits(cam_from_world, fgs, light, shadows, sidx[hit], stri[hit], sbary[hit], sxyz[hit])
-        sub[ei] = col.reshape(-1, 4, 3).mean(axis=1)
+        col = np.repeat(plane_col[ei], n * n, axis=0)  # the plane colour where a sub-sample misses every mesh
+        shit = sidx >= 0
+        if shit.any():
+            col[shit] = _shade_hits(cam_from_world, fgs, light, shadows, sidx[shit], stri[shit], sbary[shit], sxyz[shit])
+        sub[ei] = col.reshape(-1, n * n, 3).mean(axis=1)
     img[y0:y1, x0:x1] = sub.reshape(h, w, 3)

@@ -35,11 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from nerfpose.atomic import write_text
     from nerfpose.bop_eval import leaderboard as lb
     from nerfpose.bop_eval.cli import errors_and_tasks, print_table
+    from nerfpose.progress import progress_bar as tqdm
 
     names, tasks = errors_and_tasks(args)
     if args.out.exists() and not args.out.is_dir():
@@ -50,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
 
     def on_evaluate(p: Path) -> None:
         evaluated.append(p)
-        bar.set_postfix_str(p.name[:40])
+        bar.set_postfix_str(p.name[:40], refresh=False)
         bar.update(1)
 
     try:

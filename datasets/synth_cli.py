@@ -47,10 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from nerfpose.capture.board import load_board
     from nerfpose.datasets.synth import SynthConfig, make_capture
+    from nerfpose.progress import progress_bar as tqdm
 
     board = load_board(args.board) if args.board else None
     w, h = args.size

@@ -104,9 +104,8 @@ def load_boxes(path: Path, im_ids: list[int], width: int, height: int) -> dict[i
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from nerfpose.labeling.scene import CAPTURE_HINT, FrameLabel, border_flags, load_scene, write_labels
+    from nerfpose.progress import progress_bar as tqdm
 
     scene = load_scene(args.scene)
     method = args.method

@@ -61,8 +61,7 @@ def run(args) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import json
 
-    from tqdm import tqdm
-
+    from nerfpose.progress import progress_bar as tqdm
     from nerfpose.regress.predict import predict
 
     cfg = config_from_args(args)
@@ -72,8 +71,7 @@ def run(args) -> int:
         if not bars:
             bars.append(tqdm(desc="predict", unit="img", total=n))
         bar = bars[0]
-        bar.n = i + 1
-        bar.refresh()
+        bar.update(i + 1 - bar.n)
 
     summary = predict(cfg, progress)
     for b in bars:

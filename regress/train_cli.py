@@ -96,8 +96,7 @@ def run(args) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import json
 
-    from tqdm import tqdm
-
+    from nerfpose.progress import progress_bar as tqdm
     from nerfpose.regress.train import train
 
     cfg = config_from_args(args)
@@ -107,10 +106,9 @@ def run(args) -> int:
         if not bars:
             bars.append(tqdm(desc="train", unit="step", total=cfg.steps))
         bar = bars[0]
-        bar.n = row["step"]
         bar.set_postfix(loss=f"{row['loss']:.4f}", mask=f"{row['mask']:.4f}", mse=f"{row['mse']:.4f}",
-                        s_step=f"{row['s_per_step']:.2f}")
-        bar.refresh()
+                        s_step=f"{row['s_per_step']:.2f}", refresh=False)
+        bar.update(row["step"] - bar.n)
 
     summary = train(cfg, progress)
     for b in bars:

@@ -246,7 +246,8 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
               figures=lambda: _reconstruct_figures(ds_root, obj.obj_id),
               previews=sorted((ds_root / "nerf" / "preview").glob("*.png"))[:4]),
         Stage("train", [scene / "nocs", scene / "scene_gt.json", scene / "mask_visib", ds_root / "models"], [ckpt],
-              ["train", str(ds_root), "--obj-id", str(obj.obj_id), "--split", "train"] + _opts(sec["train"]),
+              ["train", str(ds_root), "--obj-id", str(obj.obj_id), "--split", "train", "--drop-resume"]
+              + _opts(sec["train"]),
               resume_flag="--resume", figures=lambda: _read_json(ckpt.with_name(ckpt.stem + "_report.json")),
               previews=[ckpt.with_name(ckpt.stem + "_loss.png")]),
     ]

@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--amp", choices=("auto", "on", "off"), default="auto", help="bf16 autocast")
     parser.add_argument("--no-channels-last", action="store_true")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    parser.add_argument("--drop-resume", action="store_true",
+                        help="delete the resume file (optimizer state, ~6x the model) after the last step")
     parser.add_argument("--out", default=None, help="checkpoint folder (default DATASET_ROOT/checkpoints)")
     parser.add_argument("--crop-size", type=int, default=64)
     parser.add_argument("--pad", type=float, default=1.2, help="crop side / box side")
@@ -89,7 +91,8 @@ def config_from_args(args):
         time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget,
         novel_views=not args.no_novel_views, novel_frac=args.novel_frac, device=args.device, threads=args.threads,
         amp=args.amp, channels_last=not args.no_channels_last, pretrained=args.pretrained,
-        weights=LossWeights(*w), checkpoint_every_s=args.checkpoint_every, resume=args.resume, seed=args.seed)
+        weights=LossWeights(*w), checkpoint_every_s=args.checkpoint_every, resume=args.resume,
+        keep_resume=not args.drop_resume, seed=args.seed)
 
 
 def run(args) -> int:

@@ -46,11 +46,12 @@ def test_resume_continues_and_checks_object_and_crop(tiny_dataset, trained, tmp_
     ck = tmp_path / "ck"
     shutil.copytree(trained, ck)
     rc = main(["train", str(tiny_dataset["root"]), "--steps", "3", "--out", str(ck), "--resume", *TRAIN,
-               "--no-novel-views"])
+               "--no-novel-views", "--drop-resume"])
     assert rc == 0
     import torch
 
     assert torch.load(ck / "regressor_obj_000001.pt", weights_only=True)["step"] == 3
+    assert not (ck / "resume_obj_000001.pt").exists()  # --drop-resume: no optimizer state left behind
     rc = main(["train", str(tiny_dataset["root"]), "--steps", "3", "--out", str(ck), "--resume",
                "--batch-size", "4", "--crop-size", "64", "--threads", "1"])
     assert rc == 2

@@ -329,8 +329,18 @@ def _fmt(v, digits: int = 4) -> str:
     return str(v)
 
 
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _csv_text(v: str) -> str:
+    """A text cell that a spreadsheet will not run as a formula (OWASP "CSV injection"): a leading
+    ``'`` before text that starts with = + - @ tab or CR (method names come from file names)."""
+    return "'" + v if v.startswith(_FORMULA_START) else v
+
+
 def to_csv(groups: dict[tuple[str, str, str], list[Entry]]) -> str:
-    """leaderboard.csv: one row per result file (dataset, split, split_type, then :func:`summary_rows`)."""
+    """leaderboard.csv: one row per result file (dataset, split, split_type, then :func:`summary_rows`);
+    numbers as Python reprs, text guarded against formula injection (:func:`_csv_text`)."""
     rows = []
     for (ds, sp, st), g in groups.items():
         for r in summary_rows(g):
@@ -340,7 +350,8 @@ def to_csv(groups: dict[tuple[str, str, str], list[Entry]]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for r in rows:
-        w.writerow(["" if r.get(c) is None else (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in cols])
+        w.writerow(["" if r.get(c) is None else repr(r[c]) if isinstance(r[c], float)
+                    else _csv_text(r[c]) if isinstance(r[c], str) else r[c] for c in cols])
     return buf.getvalue()
 
 

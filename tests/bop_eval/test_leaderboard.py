@@ -250,3 +250,13 @@ def test_chromium_dom_escapes_and_sorts(board):
     # The inline script runs (its CSP hash matches): #sort=AR:asc reorders the rows on load.
     d2 = _dom(page.as_uri() + "#sort=AR:asc")
     assert [r[1] for r in d2.rows if r] == [EVIL, "mid", "good"]
+
+
+def test_csv_guards_against_formula_injection(monkeypatch):
+    rows = [{"method": "=HYPERLINK(\"http://x\")", "AR": 0.5, "note": "@SUM(A1)"},
+            {"method": "good", "AR": -0.25, "note": "-x"}]
+    monkeypatch.setattr(lb, "summary_rows", lambda g: rows)
+    out = list(csv.DictReader(io.StringIO(lb.to_csv({("ds", "test", ""): [None]}))))
+    assert out[0]["method"] == "'=HYPERLINK(\"http://x\")" and out[0]["note"] == "'@SUM(A1)"
+    assert out[1]["method"] == "good" and out[1]["note"] == "'-x"
+    assert float(out[0]["AR"]) == 0.5 and float(out[1]["AR"]) == -0.25  # numbers stay numbers

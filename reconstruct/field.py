@@ -293,9 +293,12 @@ def visual_hull(masks: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, lo
                 min_seen: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Voxels of the box ``[lo, hi]`` (world, mm) that project inside the masks.
 
-    A voxel is carved when it projects into an image, outside that image's (dilated) mask, in more than
-    ``tolerance`` views; a view where it projects outside the image does not vote, but a voxel seen by
-    fewer than ``min_seen`` of the views is carved too (it lies outside most frustums).
+    A voxel is carved when it projects outside a view's (dilated) mask in more than ``tolerance`` views.
+    A view whose mask does not touch the image border sees the whole object, so a voxel that projects
+    outside that image (or lies behind its camera) is outside its mask too; a view whose mask touches
+    the border does not vote on voxels outside its image. A voxel seen by fewer than ``min_seen`` of the
+    views is carved as well. (Without the whole-object rule, objects that fill the frame, such as the
+    NeRF-synthetic scenes, keep large uncarved wedges outside most frustums.)
 
     Args:
         masks: (N, H, W) bool. K: (N, 3, 3). cam_from_world: (N, 4, 4) mm.
@@ -314,6 +317,8 @@ def visual_hull(masks: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, lo
     kernel = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
     for i in range(N):
         m = cv2.dilate(masks[i].astype(np.uint8), kernel) > 0 if dilate_px else masks[i]
+        mi = masks[i]
+        whole = bool(mi.any()) and not (mi[0].any() or mi[-1].any() or mi[:, 0].any() or mi[:, -1].any())
         p = pts @ cam_from_world[i, :3, :3].T + cam_from_world[i, :3, 3]
         uvw = p @ K[i].T
         z = uvw[:, 2]
@@ -325,8 +330,12 @@ def visual_hull(masks: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, lo
         inimg = ok & (u >= 0) & (u < W) & (v >= 0) & (v < H)
         out = np.zeros(len(p), bool)
         out[inimg] = ~m[v[inimg], u[inimg]]
+        if whole:
+            out[~inimg] = True
+            seen += 1
+        else:
+            seen += inimg
         carve += out
-        seen += inimg
     keep = (carve <= tolerance) & (seen >= min_seen * N)
     return keep.reshape(nz, ny, nx), lo, hi
 

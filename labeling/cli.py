@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--board", type=Path, default=None,
                    help="board.yaml (default: beside the scene, or the board in capture_report.json)")
     p.add_argument("--out", type=Path, default=None, help="write the labels here (default: SCENE_DIR)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace masks that `nerfpose label` did not write (e.g. ground truth)")
     p.add_argument("--preview", action="store_true", help="write overlay PNGs and a contact sheet")
     p.add_argument("--refine", choices=("none", "grabcut"), default="none",
                    help="board method: refine the outlines with GrabCut (default none)")
@@ -104,10 +106,18 @@ def load_boxes(path: Path, im_ids: list[int], width: int, height: int) -> dict[i
 
 
 def run(args: argparse.Namespace) -> int:
-    from nerfpose.labeling.scene import CAPTURE_HINT, FrameLabel, border_flags, load_scene, write_labels
+    from nerfpose.labeling.scene import (
+        CAPTURE_HINT,
+        FrameLabel,
+        border_flags,
+        check_output,
+        load_scene,
+        write_labels,
+    )
     from nerfpose.progress import progress_bar as tqdm
 
     scene = load_scene(args.scene)
+    check_output(args.out if args.out is not None else scene.root, args.overwrite)  # before minutes of work
     method = args.method
     if method is None:
         method = "board" if scene.has_poses() else "grabcut"
@@ -169,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
         for i in ids:
             labels[i] = FrameLabel(masks[i], masks[i], None, border_flags(masks[i]))
     rep = write_labels(scene, labels, args.out, obj_id=args.obj_id, method=method, preview=args.preview,
+                       overwrite=args.overwrite,
                        summary_extra=extra_summary)
     print(f"labelled {rep['n_frames']} frames ({method}); median area {rep['summary']['median_area_px']:.0f} px; "
           f"{rep['summary']['n_flagged']} flagged -> {args.out or scene.root}")

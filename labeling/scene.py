@@ -218,6 +218,20 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], thumb_w: int = 20
     return sheet
 
 
+def check_output(out: str | Path, overwrite: bool = False) -> None:
+    """Refuse to replace masks that `nerfpose label` did not write (the ground truth of a synthetic
+    capture, a user's hand-made masks): ``mask/`` or ``mask_visib/`` with PNGs but no
+    ``labeling_report.json`` beside them, unless ``overwrite``."""
+    out = Path(out)
+    if overwrite or (out / "labeling_report.json").is_file():
+        return
+    for sub in ("mask_visib", "mask"):
+        d = out / sub
+        if d.is_dir() and any(d.glob("*.png")):
+            raise InputError(f"{sub}/ holds masks that `nerfpose label` did not write (ground truth?)", file=d,
+                             hint="write the labels elsewhere with --out DIR, or pass --overwrite to replace them")
+
+
 def write_labels(
     scene: Scene,
     labels: dict[int, FrameLabel],
@@ -226,15 +240,18 @@ def write_labels(
     method: str = "board",
     preview: bool = False,
     summary_extra: dict | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Write mask/, mask_visib/, scene_gt_info.json, labeling_report.json (and preview/) for ``labels``.
 
     Args:
         out_dir: where to write (default: the scene folder itself).
+        overwrite: replace masks not written by labeling (see :func:`check_output`).
     Returns:
         the report dict that was written.
     """
     out = Path(out_dir) if out_dir is not None else scene.root
+    check_output(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     infos: dict[int, list[GtInfo]] = {}
     frames = {}

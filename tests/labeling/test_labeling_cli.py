@@ -106,3 +106,19 @@ def test_sam_without_checkpoint_is_a_clear_error(tiny_scene, tmp_path, capsys):
     (tmp_path / "b.json").write_text(json.dumps({str(i): [10, 10, 20, 20] for i in range(12)}))
     assert main(["label", str(tiny_scene), "--method", "sam", "--boxes", str(tmp_path / "b.json")]) == 2
     assert "--sam-checkpoint" in capsys.readouterr().err
+
+
+def test_refuses_to_replace_masks_it_did_not_write(tiny_scene, capsys):
+    import shutil
+
+    shutil.copytree(tiny_scene / "gt_mask", tiny_scene / "mask_visib")  # e.g. a synthetic capture's GT
+    before = sorted((p.name, p.read_bytes()) for p in (tiny_scene / "mask_visib").glob("*.png"))
+    args = ["label", str(tiny_scene), "--method", "import", "--masks", str(tiny_scene / "gt_mask"),
+            "--pattern", "{im_id:06d}_000000.png"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "mask_visib" in err and "--overwrite" in err
+    assert sorted((p.name, p.read_bytes()) for p in (tiny_scene / "mask_visib").glob("*.png")) == before
+    assert not (tiny_scene / "labeling_report.json").exists()
+    assert main(args + ["--overwrite"]) == 0
+    assert main(args) == 0  # now labeling's own masks: replaced without asking

@@ -64,17 +64,24 @@ def heldout_metrics(rec, board_from_nerf: np.ndarray, scene, use_rgb: bool = Tru
     between the neighbouring training frames (capture order; no fit); ``psnr_fit``: test-time fit of the
     view's 7 appearance numbers (field frozen, NeRF-W style) on the even pixels ((u + v) % 2 == 0) of
     its mask, PSNR on the odd pixels. ``psnr_fit_inner``: the same on the mask eroded by one pixel
-    (silhouette pixels blend object and board in the images)."""
+    (silhouette pixels blend object and board in the images). Renders use the fit's pixel model:
+    ``cfg.pixel_samples`` rays per pixel and, with ``cfg.background``, the object composited over the
+    surroundings inpainted from the view's own pixels outside its mask (never from inside it)."""
     import cv2
 
     from nerfpose.reconstruct.render import fit_view_shading
+    from nerfpose.reconstruct.scene import background_estimate
 
     out = {k: [] for k in ("iou", "psnr_mean", "psnr_interp", "psnr_fit", "psnr_fit_inner")}
     W, H = scene.size
     app = rec.appearance
+    ss = rec.cfg.pixel_samples
     for i in range(len(scene.im_ids)):
         cam_from_nerf = scene.cam_from_world[i] @ board_from_nerf
-        img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=rec.shading(), rgb=use_rgb)
+        bg = background_estimate(scene.rgb[i], scene.mask[i]) if rec.cfg.background and use_rgb else None
+        kw = {"pixel_samples": ss, "background": bg}
+        img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=rec.shading(), rgb=use_rgb,
+                           **kw)
         m, g = img["mask"] > 0.5, scene.mask[i]
         out["iou"].append((m & g).sum() / max(1, (m | g).sum()))
         if not use_rgb:
@@ -86,15 +93,15 @@ def heldout_metrics(rec, board_from_nerf: np.ndarray, scene, use_rgb: bool = Tru
                 out[k].append(out["psnr_mean"][-1])
             continue
         sh = app.neighbours(_neighbour_weights(rec.scene.im_ids, int(scene.im_ids[i])))
-        img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=sh)
+        img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=sh, **kw)
         out["psnr_interp"].append(psnr(img["rgb"][g], gt[g]))
         if not fit:
             continue
         vv, uu = np.nonzero(g)
         even = (uu + vv) % 2 == 0
         sh = fit_view_shading(rec.field, scene.K[i], cam_from_nerf, rec.s, scene.rgb[i],
-                              np.stack([uu[even], vv[even]], 1), sh)
-        img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=sh)
+                              np.stack([uu[even], vv[even]], 1), sh, **kw)
+        img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=sh, **kw)
         odd = np.zeros_like(g)
         odd[vv[~even], uu[~even]] = True
         inner = cv2.erode(g.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
@@ -169,7 +176,8 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
             hm = heldout_metrics(rec, bfn, held, fit=False)
             iou, p = hm["iou"], hm["psnr_interp"]
             try:
-                m = export.extract_model(rec.field, bfn, views=rec.mask_views(6))
+                m = export.extract_model(rec.field, bfn, views=rec.mask_views(6),
+                                         floor_z_mm=0.0 if rec.cfg.board_clip_mm is not None else None)
                 A = _gt_from_board(cap) @ m.board_from_obj
                 v = m.vertices @ A[:3, :3].T + A[:3, 3]
                 ch = chamfer_mm(v, m.faces, gt_mesh.vertices, gt_mesh.faces, n=10000) / gt_info.diameter * 100
@@ -323,7 +331,8 @@ def fmt_row(r: dict) -> str:
 
 HEADER = ("    object | IoU held | PSNR fit interp mean inner | IoU test | chamfer (% diam) | diam err | "
           "pseudo-GT pose err | fit | total\n" + "-" * 132)
-PSNR_NOTE = ("PSNR (dB, held-out capture frames, object mask): fit = test-time fit of the view's 7 appearance "
+PSNR_NOTE = ("PSNR (dB, held-out capture frames, object mask; object over the surroundings inpainted from outside "
+             "the mask): fit = test-time fit of the view's 7 appearance "
              "numbers (field frozen, NeRF-W style) on half of the mask's pixels (checkerboard), scored on the "
              "other half; interp = appearance interpolated between the neighbouring training frames, no fit; "
              "mean = the training views' mean appearance; inner = fit, on the mask eroded by 1 px.")
@@ -340,8 +349,10 @@ def _value(v: str):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--objects", nargs="+", default=["blob", "box", "cylinder", "dark", "thin", "fuze"],
-                    help="procedural names, mesh files, or 'fuze' (../shared/data/pyrender_fuze_bottle)")
+    ap.add_argument("--objects", nargs="*", default=["blob", "box", "cylinder", "dark", "thin", "fuze"],
+                    help="procedural names, mesh files, or 'fuze' (../shared/data/pyrender_fuze_bottle); "
+                         "none: only the checks")
+    ap.add_argument("--ablation-object", default=None, help="object of the centre ablation (default: the first)")
     ap.add_argument("--iters", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--curve-every", type=int, default=500)
@@ -369,8 +380,9 @@ def main(argv=None) -> int:
         print(fmt_row(r), flush=True)
         print(f"  surface level {r['frame_info'].get('surface_level_alpha', float('nan')):.3f}; frame sign from "
               f"{r['frame_info']['sign_from']} ({r['frame_info']['sign_margin']:.3f})", flush=True)
+    abl = args.ablation_object or (objects[0] if objects else "blob")
     if not args.no_ablation:
-        r = run_object(objects[0], work, args.iters, cfg_over={**over, "centre_offset_mm": (20.0, 0.0, 0.0)},
+        r = run_object(abl, work, args.iters, cfg_over={**over, "centre_offset_mm": (20.0, 0.0, 0.0)},
                        tag="_centre20")
         r["object"] = r["object"] + "+20mm"
         rows.append(r)

@@ -130,13 +130,16 @@ class Appearance(torch.nn.Module):
 
 
 def fit_shading(samples: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], n_rays: int,
-                target: torch.Tensor, init: Shading, iters: int = 150, lr: float = 0.03) -> Shading:
+                target: torch.Tensor, init: Shading, iters: int = 150, lr: float = 0.03, group: int = 1,
+                background: torch.Tensor | None = None) -> Shading:
     """Fit one view's appearance (7 numbers) to pixel colours with the field frozen (test time).
 
     Args:
         samples: (ray ids (S,), weights (S,), albedo (S, 3), normals (S, 3)) of the view's rays, from
             :func:`nerfpose.reconstruct.render.ray_samples` (no gradient).
-        n_rays: R. target: (R, 3) sRGB colours in [0, 1]. init: a (1, .) starting set.
+        n_rays: R. target: (R / group, 3) sRGB colours in [0, 1]. init: a (1, .) starting set.
+        group: rays per pixel (consecutive; averaged in linear light). background: optional
+            (R / group, 3) sRGB the object is composited over (see ``render_rays``).
     Returns:
         the fitted (1, .) :class:`Shading`.
     """
@@ -145,14 +148,22 @@ def fit_shading(samples: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.T
     light = init.light.detach().clone().requires_grad_(True)
     lg = init.log_gain.detach().clone().requires_grad_(True)
     opt = torch.optim.Adam([amb, light, lg], lr=lr)
-    zero = torch.zeros(n_rays, 3, dtype=w.dtype, device=w.device)
+    P = n_rays // group
+    pix = ray // group
+    zero = torch.zeros(P, 3, dtype=w.dtype, device=w.device)
     ray0 = torch.zeros_like(ray)
+    bg = None
+    if background is not None:
+        op = torch.zeros(P, dtype=w.dtype, device=w.device).index_add(0, pix, w) / group
+        bg = (1 - op).clamp_min(0)[:, None] * background.clamp(0, 1) ** GAMMA
     for k in range(iters):
         for g in opt.param_groups:
             g["lr"] = lr * (0.1 ** (k / max(1, iters)))
         sh = Shading(amb, light, lg)
-        c_lin = zero.index_add(0, ray, w[:, None] * shade_samples(alb, nrm, sh, ray0))
-        loss = ((finish(c_lin, sh.per_ray(n_rays)) - target) ** 2).mean()
+        c_lin = torch.exp(lg) * zero.index_add(0, pix, w[:, None] * shade_samples(alb, nrm, sh, ray0)) / group
+        if bg is not None:
+            c_lin = c_lin + bg
+        loss = ((srgb_from_linear(c_lin) - target) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

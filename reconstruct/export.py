@@ -161,12 +161,17 @@ def calibrate_level(field: GridField, views: MaskViews, candidates=LEVEL_CANDIDA
 
 @torch.no_grad()
 def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: float | None = 0.25,
-                  shading: Shading | None = None, views: MaskViews | None = None) -> Model:
+                  shading: Shading | None = None, views: MaskViews | None = None,
+                  floor_z_mm: float | None = None) -> Model:
     """Marching cubes on the cleaned density (mm), vertex colours from the colour grid, canonical frame.
 
     With ``views`` the surface level is :func:`calibrate_level`'s (``level_alpha`` is then ignored).
     With ``shading`` (one appearance set, e.g. the training views' mean) the colour grid is albedo and
-    the vertex colours are that albedo lit by it (sRGB); without, the grid's colours as they are."""
+    the vertex colours are that albedo lit by it (sRGB); without, the grid's colours as they are.
+    ``floor_z_mm``: the object rests on the board plane at this board z (0: the plane; board z points
+    into the table). Its underside is never observed (the field's box ends a little below the plane,
+    and marching cubes closes the solid up to a voxel beyond), so mesh vertices and solid voxels
+    below the plane are moved onto it."""
     level_info = {}
     if views is not None:
         level_alpha, level_info = calibrate_level(field, views)
@@ -176,6 +181,16 @@ def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: fl
     vox = field.voxel_mm
     lo = field.lo.cpu().numpy().astype(np.float64)
     v_nerf, faces = _marching_cubes(sd, solid, -np.log1p(-level_alpha), lo, vox)
+    R, t = board_from_nerf[:3, :3], board_from_nerf[:3, 3]
+
+    def floor(p_nerf: np.ndarray) -> np.ndarray:
+        if floor_z_mm is None:
+            return p_nerf
+        pb = p_nerf @ R.T + t
+        pb[:, 2] = np.minimum(pb[:, 2], floor_z_mm)
+        return (pb - t) @ R
+
+    v_nerf = floor(v_nerf)
     pts = torch.as_tensor(v_nerf, dtype=torch.float32, device=field.lo.device)
     _, col = field.query(pts)
     if shading is not None:
@@ -184,8 +199,7 @@ def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: fl
     colors = np.clip(np.round(col.cpu().numpy() * 255), 0, 255).astype(np.uint8)
     # Canonical frame from the solid voxels and the mesh, in the board frame.
     zyx = np.argwhere(solid)
-    solid_nerf = lo + zyx[:, ::-1] * vox
-    R, t = board_from_nerf[:3, :3], board_from_nerf[:3, 3]
+    solid_nerf = floor(lo + zyx[:, ::-1] * vox)
     board_from_obj, info = canonical_frame(solid_nerf @ R.T + t, v_nerf @ R.T + t, cell_mm=vox)
     info["surface_level_alpha"] = float(level_alpha)
     if level_info:

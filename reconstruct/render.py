@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from nerfpose.reconstruct.appearance import Shading, finish, shade_samples
+from nerfpose.reconstruct.appearance import GAMMA, Shading, shade_samples, srgb_from_linear
 from nerfpose.reconstruct.field import GridField
 
 
@@ -126,7 +126,8 @@ def _packed(o, d, near, far, field: GridField, step: float, generator, t_cut: fl
 
 def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,
                 step: float, generator: torch.Generator | None = None, t_cut: float = 1e-3,
-                rgb: bool = True, rgb_geometry_grad: float = 1.0, shading: Shading | None = None) -> RayBundle:
+                rgb: bool = True, rgb_geometry_grad: float = 1.0, shading: Shading | None = None,
+                group: int = 1, background: torch.Tensor | None = None) -> RayBundle:
     """Render rays (o (R, 3), unit d (R, 3), near/far (R,)) through ``field``; differentiable in the
     field and in ``o``/``d`` (the sample positions), not in near/far or the sample distances.
 
@@ -134,7 +135,14 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     below 1 the geometry is driven more by the masks than by texture. With ``shading`` (per-ray or one
     set, :class:`nerfpose.reconstruct.appearance.Shading`) the colour grid is linear albedo, shaded per
     sample with the field's normals and mapped to sRGB after compositing; without, the colour grid is
-    the pixel colour itself."""
+    the pixel colour itself.
+
+    ``group`` > 1: the rays are ``R / group`` pixels of ``group`` consecutive sub-pixel rays each; the
+    outputs are per pixel, the mean over its rays (in linear light before the display curve, as a
+    camera integrates over the pixel's area). ``background`` (R / group, 3) sRGB in [0, 1]: the pixel
+    colour is the object's over it, ``C + (1 - M) * B`` in linear light (with shading; else in the
+    colour grid's space), so that silhouette pixels, which blend object and surroundings, can be
+    matched. ``shading`` is per pixel (or one set)."""
     R = o.shape[0]
     ray, t = _packed(o, d, near, far, field, step, generator, t_cut)
     pts = o[ray] + t[:, None] * d[ray]
@@ -147,15 +155,31 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     dist = zeros.index_add(0, ray, w * t)
     xyz = torch.zeros(R, 3, dtype=w.dtype, device=w.device).index_add(0, ray, w[:, None] * pts)
     wc = w if rgb_geometry_grad == 1.0 else w.detach() + rgb_geometry_grad * (w - w.detach())
+    g = int(group)
+    if R % g:
+        raise ValueError(f"{R} rays are not a whole number of groups of {g}")
+    P = R // g
+    pix = ray // g if g > 1 else ray
+    if g > 1:
+        opacity, dist, xyz = opacity.view(P, g).mean(1), dist.view(P, g).mean(1), xyz.view(P, g, 3).mean(1)
+    if background is not None:
+        opc = opacity if rgb_geometry_grad == 1.0 else \
+            opacity.detach() + rgb_geometry_grad * (opacity - opacity.detach())
+        opc = (1 - opc).clamp_min(0)[:, None]
     if rgb and shading is not None:
-        sh = shading.per_ray(R)
-        col = shade_samples(col, field.query_normals(pts.detach()), sh, ray)
-        c_lin = torch.zeros(R, 3, dtype=w.dtype, device=w.device).index_add(0, ray, wc[:, None] * col)
-        out_rgb = finish(c_lin, sh)
+        sh = shading.per_ray(P)
+        col = shade_samples(col, field.query_normals(pts.detach()), sh, pix)
+        c_lin = torch.zeros(P, 3, dtype=w.dtype, device=w.device).index_add(0, pix, wc[:, None] * col) / g
+        c_lin = torch.exp(sh.log_gain) * c_lin
+        if background is not None:
+            c_lin = c_lin + opc * background.clamp(0, 1) ** GAMMA
+        out_rgb = srgb_from_linear(c_lin)
     elif rgb:
-        out_rgb = torch.zeros(R, 3, dtype=w.dtype, device=w.device).index_add(0, ray, wc[:, None] * col)
+        out_rgb = torch.zeros(P, 3, dtype=w.dtype, device=w.device).index_add(0, pix, wc[:, None] * col) / g
+        if background is not None:
+            out_rgb = out_rgb + opc * background
     else:
-        out_rgb = torch.zeros(R, 3, dtype=w.dtype, device=w.device)
+        out_rgb = torch.zeros(P, 3, dtype=w.dtype, device=w.device)
     return RayBundle(out_rgb, opacity, xyz, dist, int(len(t)))
 
 
@@ -170,6 +194,25 @@ def ray_samples(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     sd = sigma * step
     w = torch.exp(-_segment_excl_cumsum(sd, ray)) * (1 - torch.exp(-sd))
     return ray, w, col, field.query_normals(pts)
+
+
+def subpixel_offsets(n_pixels: int, samples: int, generator: torch.Generator | None = None,
+                     device: str | torch.device = "cpu") -> torch.Tensor:
+    """Offsets (n_pixels * samples, 2) px of ``samples`` = k * k rays per pixel, pixel-major: one ray in
+    each cell of a k x k split of the pixel square [-0.5, 0.5)^2, at a random place in it with a
+    generator (stratified), else at its centre. ``samples`` = 1: the pixel centre (no jitter)."""
+    k = int(round(samples ** 0.5))
+    if k * k != samples:
+        raise ValueError(f"pixel samples must be a square number, got {samples}")
+    if samples == 1:
+        return torch.zeros(n_pixels, 2, dtype=torch.float64, device=device)
+    j = torch.arange(k, dtype=torch.float64, device=device)
+    cell = torch.stack(torch.meshgrid(j, j, indexing="xy"), -1).reshape(1, samples, 2)
+    if generator is not None:
+        r = torch.rand(n_pixels, samples, 2, generator=generator, device=device, dtype=torch.float64)
+    else:
+        r = torch.full((n_pixels, samples, 2), 0.5, dtype=torch.float64, device=device)
+    return ((cell + r) / k - 0.5).reshape(-1, 2)
 
 
 def camera_rays(K: np.ndarray, nerf_from_cam: np.ndarray, us: np.ndarray, vs: np.ndarray,
@@ -192,7 +235,8 @@ def camera_rays(K: np.ndarray, nerf_from_cam: np.ndarray, us: np.ndarray, vs: np
 def render_image(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray, width: int, height: int, s: float,
                  step: float | None = None, roi: tuple[int, int, int, int] | None = None,
                  chunk: int = 65536, rgb: bool = True, depth_guide: np.ndarray | None = None,
-                 band_mm: float | None = None, shading: Shading | None = None) -> dict[str, np.ndarray]:
+                 band_mm: float | None = None, shading: Shading | None = None, pixel_samples: int = 1,
+                 background: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Render a full image of the field.
 
     Args:
@@ -202,6 +246,10 @@ def render_image(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray, wid
             pixels are rendered, sampling ``band_mm`` (default 4 voxels) either side of it.
         shading: one appearance set (see :func:`render_rays`; required when the field was fitted with
             an appearance model, else ``rgb`` is the linear albedo).
+        pixel_samples: rays per pixel (square number; at the centres of a k x k split of the pixel,
+            averaged in linear light: the camera's pixel-area integration, as in training).
+        background: optional (H, W, 3) uint8 the object is composited over (``rgb`` then is the
+            whole pixel; see :func:`nerfpose.reconstruct.scene.background_estimate`).
     Returns:
         dict of (H, W[, 3]) float32 arrays: ``rgb`` (not composited), ``mask`` (opacity), ``xyz``
         (surface point, NeRF mm; 0 where opacity is 0), ``depth`` (Z, mm).
@@ -226,15 +274,24 @@ def render_image(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray, wid
     us, vs = uu.astype(np.float64), vv.astype(np.float64)
     nerf_from_cam = np.linalg.inv(cam_from_nerf)
     centre_dist = float(np.linalg.norm(cam_from_nerf[:3, 3]))
+    ss = int(pixel_samples)
+    offs = subpixel_offsets(1, ss).numpy()
+    chunk = max(1, chunk // ss)
     for a in range(0, len(us), chunk):
-        o, d, zf = camera_rays(K, nerf_from_cam, us[a:a + chunk], vs[a:a + chunk], field.lo.device)
+        su = (us[a:a + chunk, None] + offs[None, :, 0]).ravel()
+        sv = (vs[a:a + chunk, None] + offs[None, :, 1]).ravel()
+        o, d, zf_sub = camera_rays(K, nerf_from_cam, su, sv, field.lo.device)
+        zf = zf_sub.view(-1, ss).mean(1)
         cd = torch.full((len(o),), centre_dist, device=o.device)
         near, far = sample_interval(o, d, field, cd, s)
         sl = (vv[a:a + chunk], uu[a:a + chunk])
         if depth_guide is not None:
-            t_hit = torch.as_tensor(depth_guide[sl], dtype=torch.float32, device=o.device) / zf
+            z = torch.as_tensor(depth_guide[sl], dtype=torch.float32, device=o.device).repeat_interleave(ss)
+            t_hit = z / zf_sub
             near, far = torch.maximum(near, t_hit - band), torch.minimum(far, t_hit + band)
-        b = render_rays(field, o, d, near, far, step, rgb=rgb, shading=shading)
+        bg = None if background is None else \
+            torch.as_tensor(background[sl] / 255.0, dtype=torch.float32, device=o.device)
+        b = render_rays(field, o, d, near, far, step, rgb=rgb, shading=shading, group=ss, background=bg)
         op = b.opacity.clamp_min(1e-8)
         out["rgb"][sl] = b.rgb.cpu().numpy()
         out["mask"][sl] = b.opacity.cpu().numpy()
@@ -245,7 +302,8 @@ def render_image(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray, wid
 
 
 def fit_view_shading(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray, s: float, rgb: np.ndarray,
-                     pixels: np.ndarray, init: Shading, step: float | None = None, iters: int = 150) -> Shading:
+                     pixels: np.ndarray, init: Shading, step: float | None = None, iters: int = 150,
+                     pixel_samples: int = 1, background: np.ndarray | None = None) -> Shading:
     """Test-time appearance of one view: fit its seven shading numbers to the observed colours of
     ``pixels`` with the field frozen (NeRF-W style).
 
@@ -254,14 +312,19 @@ def fit_view_shading(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray,
         rgb: (H, W, 3) uint8 image of the view. pixels: (P, 2) int (u, v) to fit on (e.g. half of the
             object mask; evaluate on the other half).
         init: a (1, .) starting set (e.g. the training views' mean).
+        pixel_samples, background: as in :func:`render_image`.
     """
     from nerfpose.reconstruct.appearance import fit_shading
 
     step = step or 0.5 * field.voxel_mm
-    us, vs = pixels[:, 0].astype(np.float64), pixels[:, 1].astype(np.float64)
+    offs = subpixel_offsets(1, pixel_samples).numpy()
+    us = (pixels[:, 0, None].astype(np.float64) + offs[None, :, 0]).ravel()
+    vs = (pixels[:, 1, None].astype(np.float64) + offs[None, :, 1]).ravel()
     o, d, _ = camera_rays(K, np.linalg.inv(cam_from_nerf), us, vs, field.lo.device)
     cd = torch.full((len(o),), float(np.linalg.norm(cam_from_nerf[:3, 3])), device=o.device)
     near, far = sample_interval(o, d, field, cd, s)
     samples = ray_samples(field, o, d, near, far, step)
     target = torch.as_tensor(rgb[pixels[:, 1], pixels[:, 0]] / 255.0, dtype=torch.float32, device=o.device)
-    return fit_shading(samples, len(o), target, init, iters=iters)
+    bg = None if background is None else torch.as_tensor(
+        background[pixels[:, 1], pixels[:, 0]] / 255.0, dtype=torch.float32, device=o.device)
+    return fit_shading(samples, len(o), target, init, iters=iters, group=pixel_samples, background=bg)

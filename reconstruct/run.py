@@ -131,7 +131,10 @@ def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: in
 
     t1 = time.perf_counter()
     board_from_nerf = rec.world_from_nerf()
-    model = export.extract_model(rec.field, board_from_nerf, shading=rec.shading(), views=rec.mask_views())
+    # The object rests on the board (unless board_clip_mm is None): its underside is the board plane.
+    floor = 0.0 if rec.cfg.board_clip_mm is not None else None
+    model = export.extract_model(rec.field, board_from_nerf, shading=rec.shading(), views=rec.mask_views(),
+                                 floor_z_mm=floor)
     mesh = model.trimesh()
     bop_io.save_ply(paths["model"], mesh)
     infos = {}

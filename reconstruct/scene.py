@@ -75,6 +75,25 @@ def scale_K(K: np.ndarray, s: float) -> np.ndarray:
     return K
 
 
+def background_estimate(rgb: np.ndarray, mask: np.ndarray, ring_px: int = 2, radius_px: int = 3) -> np.ndarray:
+    """The surroundings behind the object, (H, W, 3) uint8, from pixels outside the mask only.
+
+    Silhouette pixels of a camera image blend the object with what lies behind it; the colour loss
+    composites the rendered object over this estimate there. The mask grown by ``ring_px`` (pixels
+    just outside a silhouette still hold some object colour) is filled by inpainting (Telea) from the
+    pixels around it; outside that region the image itself is returned.
+
+    Args:
+        rgb: (H, W, 3) uint8. mask: (H, W) bool.
+    """
+    import cv2
+
+    grown = cv2.dilate(mask.astype(np.uint8), np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8))
+    if not grown.any():
+        return rgb.copy()
+    return cv2.inpaint(np.ascontiguousarray(rgb), grown, radius_px, cv2.INPAINT_TELEA)
+
+
 def _fmt_ids(ids) -> str:
     ids = [int(i) for i in ids]
     s = ", ".join(str(i) for i in ids[:20])

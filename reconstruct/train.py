@@ -7,7 +7,9 @@ with ``P_delta_i0 = cam_i_from_world @ world_from_cam0``.
 
 Losses (per batch of rays drawn uniformly from the pixels whose rays can meet the field's box):
 
-* masked colour MSE ``mean(M * |C - C_hat|^2)``;
+* masked colour MSE ``mean(M * |C - C_hat|^2)`` (with ``background``, ``C_hat`` is the object over
+  the surroundings inpainted from the pixels outside the mask: silhouette pixels blend the two;
+  with ``pixel_samples`` > 1, the mean of stratified rays over the pixel's area);
 * mask MSE ``w_mask * mean((M - M_hat)^2)`` between the mask and the accumulated opacity;
 * centre term ``w_centre * mean_i |pi(K_i, P_i origin) - t2d_i|^2 / f_i^2`` against the 2D box centres.
 * with ``appearance="lambert"``: ``w_app_reg * Appearance.reg()`` pulling the per-frame lighting and
@@ -44,7 +46,7 @@ from nerfpose.reconstruct.field import (
     visual_hull,
 )
 from nerfpose.reconstruct.pose import ReferencePose
-from nerfpose.reconstruct.render import render_rays, sample_interval
+from nerfpose.reconstruct.render import render_rays, sample_interval, subpixel_offsets
 from nerfpose.reconstruct.scene import SceneData
 
 log = logging.getLogger(__name__)
@@ -83,6 +85,16 @@ class ReconstructConfig:
     """Adam learning rate of the per-frame appearance parameters."""
     w_app_reg: float = 1e-3
     """Weight of the pull of the per-frame appearance parameters towards their mean."""
+    pixel_samples: int = 1
+    """Rays per pixel (a square number; stratified over the pixel's area, averaged in linear light, as
+    the camera integrates light over each pixel; 1: one ray through the pixel centre). Only worth its
+    cost when the colour grid is finer than the pixels: on the synthetic captures (0.9 mm voxels,
+    1.25 mm pixels) 4 rays per pixel fitted about 1 dB worse than 1 (the box filter blurs what the
+    trilinear grid can hold)."""
+    background: bool = True
+    """Composite the rendered object over the surroundings (inpainted from the pixels outside the
+    mask, :func:`nerfpose.reconstruct.scene.background_estimate`) in the colour loss, so that the
+    silhouette pixels, which blend object and surroundings, are explained (False: the object alone)."""
     step_ratio: float = 0.5
     """Sample step along rays in voxels."""
     t_cut: float = 1e-3
@@ -116,6 +128,10 @@ class ReconstructConfig:
         return cls(**kw)
 
     def __post_init__(self) -> None:
+        k = int(round(self.pixel_samples ** 0.5)) if self.pixel_samples >= 1 else 0
+        if k < 1 or k * k != self.pixel_samples:
+            raise InputError(f"pixel_samples must be a square number (1, 4, 9, ...), got {self.pixel_samples}",
+                             field="pixel_samples")
         if self.appearance not in ("lambert", "none"):
             raise InputError(f"appearance must be 'lambert' or 'none', got {self.appearance!r}", field="appearance")
 
@@ -282,6 +298,12 @@ class Reconstructor:
         self.pool_uv = torch.as_tensor(np.stack([us, vs], -1), dtype=torch.float64, device=dev)
         self.pool_rgb = torch.as_tensor(sc.rgb[fr, vs, us], device=dev)
         self.pool_mask = torch.as_tensor(sc.mask[fr, vs, us], device=dev)
+        self.pool_bg = None
+        if self.cfg.background:
+            from nerfpose.reconstruct.scene import background_estimate
+
+            bg = np.stack([background_estimate(sc.rgb[i], sc.mask[i]) for i in range(len(sc.im_ids))])
+            self.pool_bg = torch.as_tensor(bg[fr, vs, us], device=dev)
 
     def _make_optimisers(self) -> None:
         self.opt = LazyAdam(self.field.values, lr=self.cfg.lr)
@@ -386,13 +408,17 @@ class Reconstructor:
         if self.appearance is not None:
             for g in self.opt_app.param_groups:
                 g["lr"] = cfg.lr_app * decay
-        idx = torch.randint(len(self.pool_frame), (cfg.rays,), generator=self.gen, device=self.device)
+        ss = cfg.pixel_samples
+        idx = torch.randint(len(self.pool_frame), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)
         frame = self.pool_frame[idx]
-        o, d = self._rays(frame, self.pool_uv[idx])
+        uv = self.pool_uv[idx].repeat_interleave(ss, 0) + subpixel_offsets(len(idx), ss, self.gen, self.device)
+        o, d = self._rays(frame.repeat_interleave(ss, 0), uv)
         near, far = sample_interval(o.detach(), d.detach(), self.field, o.detach().norm(dim=-1), self.s)
         step = cfg.step_ratio * self.field.voxel_mm
+        bg = self.pool_bg[idx].float() / 255.0 if self.pool_bg is not None else None
         b = render_rays(self.field, o, d, near, far, step, generator=self.gen, t_cut=cfg.t_cut,
-                        rgb_geometry_grad=cfg.rgb_geometry_grad, shading=self.shading(frame))
+                        rgb_geometry_grad=cfg.rgb_geometry_grad, shading=self.shading(frame), group=ss,
+                        background=bg)
         m = self.pool_mask[idx].float()
         c = self.pool_rgb[idx].float() / 255.0
         se = ((b.rgb - c) ** 2).mean(-1)
@@ -420,7 +446,7 @@ class Reconstructor:
             iou = float((pm & mb).sum() / (pm | mb).sum().clamp_min(1))
             cpx = float((cerr * self._K[:, 0, 0]).mean())
         return StepStats(self.it, float(loss.detach()), -10 * math.log10(max(mse, 1e-10)), iou, cpx,
-                         b.n_samples / cfg.rays, int(np.prod(self.field.shape)))
+                         b.n_samples / (len(idx) * ss), int(np.prod(self.field.shape)))
 
     def _pose_step(self, decay: float) -> None:
         """Adam on xi with separate rotation / translation step sizes (manual, so both are exact)."""

@@ -301,6 +301,11 @@ def test_cli_end_to_end_and_refuses_to_overwrite_gt(tmp_path):
     assert sorted(gt) == list(range(10)) and gt[0][0].obj_id == 1
     frames = json.loads((out / "nerf" / "obj_000001_frames.json").read_text())
     assert {"board_from_obj", "board_from_nerf", "obj_from_nerf", "cam0_from_nerf_P0", "nocs"} <= set(frames)
+    # The model rests on the board: nothing below the board plane (board z points into the table).
+    ply = bop_io.load_ply(out / "models" / "obj_000001.ply")
+    bfo = np.array(frames["board_from_obj"])
+    z_board = ply.vertices @ bfo[2, :3] + bfo[2, 3]
+    assert z_board.max() <= 1e-4 and z_board.max() > -1.0, z_board.max()
     nocs = bop_io._read_image(out / "train" / "000001" / "nocs" / "000000_000000.png")
     assert nocs.dtype == np.uint16 and nocs.shape == (72, 96, 3) and (nocs > 0).any()
     assert list((out / "nerf" / "preview").glob("*.png"))
@@ -309,3 +314,56 @@ def test_cli_end_to_end_and_refuses_to_overwrite_gt(tmp_path):
     assert sd["values"].shape[1] == 4
     # A second run over its own outputs is allowed.
     assert main(["reconstruct", str(d), "--iters", "40", "--out", str(out), "--config", str(cfg)]) == 0
+
+
+def test_pixel_area_samples_and_background_composite():
+    """Sub-pixel rays: stratified inside the pixel square, averaged per pixel; identical sub-rays give
+    the one-ray result; the background shows through where the opacity is below one."""
+    from nerfpose.reconstruct.field import GridField
+    from nerfpose.reconstruct.render import render_rays, subpixel_offsets
+
+    g = torch.Generator().manual_seed(0)
+    off = subpixel_offsets(50, 4, g)
+    assert off.shape == (200, 2) and (off.abs() < 0.5).all()
+    cells = ((off.view(50, 4, 2) + 0.5) * 2).floor()  # one ray in each quarter of every pixel
+    assert torch.equal(cells[0], torch.tensor([[0.0, 0], [1, 0], [0, 1], [1, 1]]))
+    assert torch.equal(subpixel_offsets(3, 1), torch.zeros(3, 2, dtype=torch.float64))
+    with pytest.raises(ValueError):
+        subpixel_offsets(3, 3)
+    f = GridField(np.array([-10.0] * 3), np.array([10.0] * 3), (11, 11, 11), sigma_ref_mm=2.0)
+    with torch.no_grad():
+        c = f.centres().view(-1, 3)
+        f.values[:, 0] = torch.where(c.norm(dim=-1) < 6, 4.0, -10.0)  # an opaque ball of radius ~6 mm
+        f.values[:, 1:] = c[:, :3] / 10
+    f.update_occupancy()
+    # Three pixels: through the ball, grazing it, missing it; rays along +z from z = -30.
+    o1 = torch.tensor([[0.0, 0, -30], [5.5, 0, -30], [9.0, 0, -30]])
+    d1 = torch.tensor([[0.0, 0, 1]]).expand(3, 3)
+    near, far = torch.full((3,), 15.0), torch.full((3,), 45.0)
+    one = render_rays(f, o1, d1, near, far, 0.5)
+    four = render_rays(f, o1.repeat_interleave(4, 0), d1.repeat_interleave(4, 0), near.repeat_interleave(4),
+                       far.repeat_interleave(4), 0.5, group=4)
+    assert torch.allclose(one.rgb, four.rgb, atol=1e-6) and torch.allclose(one.opacity, four.opacity, atol=1e-6)
+    bg = torch.tensor([[0.2, 0.4, 0.6]]).expand(3, 3)
+    b = render_rays(f, o1, d1, near, far, 0.5, background=bg)
+    assert one.opacity[0] > 0.99 and one.opacity[2] < 1e-3
+    assert torch.allclose(b.rgb[2], bg[2], atol=1e-3)  # a miss is the background
+    assert torch.allclose(b.rgb, one.rgb + (1 - one.opacity)[:, None] * bg, atol=1e-5)
+
+
+def test_background_estimate_uses_only_outside_pixels():
+    from nerfpose.reconstruct.scene import background_estimate
+
+    rng = np.random.default_rng(0)
+    img = np.full((40, 50, 3), 90, np.uint8)
+    img[:, 25:] = 200  # two-tone surroundings
+    mask = np.zeros((40, 50), bool)
+    mask[12:28, 15:35] = True
+    obj = img.copy()
+    obj[mask] = rng.integers(0, 255, size=(int(mask.sum()), 3))  # whatever the object looks like
+    bg = background_estimate(obj, mask)
+    assert np.array_equal(bg, background_estimate(img, mask))  # the object's pixels never leak in
+    far = np.ones_like(mask)
+    far[9:31, 12:38] = False  # 3 px beyond the mask: the image itself
+    assert np.array_equal(bg[far], obj[far])
+    assert abs(int(bg[20, 17, 0]) - 90) < 15 and abs(int(bg[20, 33, 0]) - 200) < 15

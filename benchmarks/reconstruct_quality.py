@@ -299,7 +299,10 @@ def run_lego(work: Path, iters: int) -> None:
     held_ids = ids[::5]
     train_ids = [i for i in ids if i not in held_ids]
     # Renders under constant lighting: no per-frame appearance (the colour grid is the pixel colour).
-    cfg = ReconstructConfig(iters=iters, board_clip_mm=None, appearance="none")
+    # 16 views of a concave, frame-filling object: colour must shape the geometry (rgb_geometry_grad 1),
+    # a finer last grid (1 voxel per 0.7 px), and a total-variation prior for the unseen directions.
+    cfg = ReconstructConfig(iters=iters, board_clip_mm=None, appearance="none", rgb_geometry_grad=1.0,
+                            grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4)
     res = reconstruct(scene_dir, out=work / "lego_rec", cfg=cfg, im_ids=train_ids, overwrite=True, nocs=False,
                       previews=0, max_size=None)
     rec = res.rec

@@ -95,6 +95,14 @@ class ReconstructConfig:
     """Composite the rendered object over the surroundings (inpainted from the pixels outside the
     mask, :func:`nerfpose.reconstruct.scene.background_estimate`) in the colour loss, so that the
     silhouette pixels, which blend object and surroundings, are explained (False: the object alone)."""
+    w_tv: float = 0.0
+    """Weight of the total-variation prior on the density logits: mean squared difference to the
+    +x/+y/+z neighbours over ``tv_voxels`` random occupied voxels per step (0: off). A prior for few
+    views (e.g. 16 views of a frame-filling object): it keeps the geometry of unseen directions smooth."""
+    w_tv_rgb: float = 0.0
+    """The same for the colour logits."""
+    tv_voxels: int = 65536
+    """Random occupied voxels per step for the total-variation prior."""
     step_ratio: float = 0.5
     """Sample step along rays in voxels."""
     t_cut: float = 1e-3
@@ -427,6 +435,8 @@ class Reconstructor:
         cerr = self.centre_error()
         l_centre = (cerr ** 2).mean()
         loss = l_rgb + cfg.w_mask * l_mask + cfg.w_centre * l_centre.float()
+        if cfg.w_tv > 0 or cfg.w_tv_rgb > 0:
+            loss = loss + self.tv_loss()
         if self.appearance is not None:
             loss = loss + cfg.w_app_reg * self.appearance.reg()
             self.opt_app.zero_grad()
@@ -447,6 +457,23 @@ class Reconstructor:
             cpx = float((cerr * self._K[:, 0, 0]).mean())
         return StepStats(self.it, float(loss.detach()), -10 * math.log10(max(mse, 1e-10)), iou, cpx,
                          b.n_samples / (len(idx) * ss), int(np.prod(self.field.shape)))
+
+    def tv_loss(self) -> torch.Tensor:
+        """The weighted total variation of the logits over random occupied voxels (see ``w_tv``)."""
+        f, cfg = self.field, self.cfg
+        occ = torch.nonzero(f.occ.view(-1))[:, 0]
+        if len(occ) == 0:
+            return torch.zeros((), device=self.device)
+        sel = occ[torch.randint(len(occ), (cfg.tv_voxels,), generator=self.gen, device=self.device)]
+        nz, ny, nx = f.shape
+        x, y, z = sel % nx, (sel // nx) % ny, sel // (nx * ny)
+        w = torch.tensor([cfg.w_tv] + [cfg.w_tv_rgb] * 3, device=self.device)
+        v0 = f.values[sel]
+        tv = torch.zeros((), device=self.device)
+        for ok, stride in ((x + 1 < nx, 1), (y + 1 < ny, nx), (z + 1 < nz, nx * ny)):
+            nb = torch.where(ok, sel + stride, sel)  # no neighbour at the far faces: zero difference
+            tv = tv + (((f.values[nb] - v0) ** 2) * w).sum(-1).mean()
+        return tv
 
     def _pose_step(self, decay: float) -> None:
         """Adam on xi with separate rotation / translation step sizes (manual, so both are exact)."""

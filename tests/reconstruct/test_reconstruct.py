@@ -367,3 +367,27 @@ def test_background_estimate_uses_only_outside_pixels():
     far[9:31, 12:38] = False  # 3 px beyond the mask: the image itself
     assert np.array_equal(bg[far], obj[far])
     assert abs(int(bg[20, 17, 0]) - 90) < 15 and abs(int(bg[20, 33, 0]) - 200) < 15
+
+
+def test_tv_prior_smooths_and_leaves_constant_fields_alone(tmp_path):
+    torch.set_num_threads(1)
+    make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
+    scene = load_scene(tmp_path / "s")
+    cfg = ReconstructConfig(iters=12, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
+                            w_tv=1.0, w_tv_rgb=0.5, tv_voxels=4096)
+    rec = Reconstructor(scene, cfg)
+    with torch.no_grad():
+        rec.field.values.fill_(0.3)
+    assert float(rec.tv_loss().detach()) == 0.0
+    with torch.no_grad():
+        rec.field.values.copy_(torch.randn(rec.field.values.shape, generator=torch.Generator().manual_seed(0)))
+    tv = rec.tv_loss()
+    # unit-variance noise: E[(a - b)^2] = 2 per channel, 3 directions (minus the far faces' zeros)
+    assert 0.6 * 3 * 2 * 2.5 < float(tv.detach()) < 3 * 2 * 2.5 * 1.05, float(tv.detach())
+    tv.backward()
+    assert rec.field.values.grad is not None and rec.field.values.grad.abs().sum() > 0
+    # with the prior on, a fit runs and lowers the roughness of a noisy start
+    rec2 = Reconstructor(scene, cfg)
+    before = float(rec2.tv_loss().detach())
+    rec2.fit()
+    assert np.isfinite(before) and float(rec2.tv_loss().detach()) < before

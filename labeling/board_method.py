@@ -9,14 +9,19 @@ is classified (:func:`classify_pixels`) as
   board in shadow (the board pattern, darkened by a common factor in all channels);
 * ``UNKNOWN``: off the board (the table is not modelled), at the board's outline, or dark where the
   board is uniformly black (a dark object and the black print cannot be told apart there);
-* ``DIFFERENT``: neither: the object (or anything else above the board).
+* ``DIFFERENT``: neither: the object (or anything else above the board);
+* ``AMBIGUOUS``: explained only as a shadow on uniform print at the frame's shadow level, which a dark
+  surface over a black square also is; decided by the plane prediction from other views, where a
+  first hull does not hide the plane in them (a shadow lies on the plane, the object does not).
 
 A voxel of the volume above the board survives only if it projects onto a non-``BOARD`` pixel in
 nearly all the views where it is in the image (tolerant visual-hull carving, :mod:`.hull`); each
 view's non-``BOARD`` region is first closed morphologically, because object surface that matches the
 print (cream on paper, dark on black) shows up as bites into it and would carve true voxels. The hull's
 surface is rendered back into every frame and the pixels that the frame itself shows to be board, in a
-band along the hull's outline, are removed, which gives pixel-sharp outlines against the board. Optionally GrabCut refines the outline
+band along the hull's outline, are removed, which gives pixel-sharp outlines against the board. Where the
+mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
+decides by colour (:func:`refine_off_model`). Optionally GrabCut refines the whole outline
 (``refine="grabcut"``).
 
 Conventions: world = board frame (OpenCV's, mm; z into the table, so the object is at z < 0);
@@ -36,7 +41,7 @@ from nerfpose.labeling.hull import HullGrid, HullProjector, mask_iou, visual_hul
 
 log = logging.getLogger(__name__)
 
-BOARD, UNKNOWN, DIFFERENT = 0, 1, 2
+BOARD, UNKNOWN, DIFFERENT, AMBIGUOUS = 0, 1, 2, 3
 
 
 @dataclass
@@ -74,7 +79,15 @@ class BoardConfig:
         table_reach_mm: how far beyond the sheet the table is modelled (None: twice the volume height).
         trim_band_px: the back-projected hull loses only the board pixels within this distance (px at
             640 px width, scaled) of its outline (see :func:`trim_to_board`; None: every board pixel
-            that reaches the outline).
+            that reaches the outline). Ambiguous pixels (see :func:`classify_pixels`) are trimmed
+            only where the plane prediction from other views confirmed them.
+        resolve_ambiguous: with ``table``, decide the AMBIGUOUS pixels by the plane prediction from
+            other views (nearest in the sequence, at least 25 degrees away), where a first hull does
+            not hide the plane in them, and carve again: confirmed: BOARD; refuted: UNKNOWN (no vote);
+            not predicted: BOARD for carving. Off (or without ``table``): AMBIGUOUS counts as BOARD.
+        refine_off_model: decide by colour (GrabCut, :func:`refine_off_model`) the mask pixels over what
+            is not modelled (UNKNOWN: walls, far table), where the hull cannot be carved.
+        off_model_band_px: the background band (px at 640 px width, scaled) around the mask for that.
     """
 
     px_per_mm: float = 4.0
@@ -99,7 +112,10 @@ class BoardConfig:
     table_thr: float = 16.0
     table_partners: int = 6
     table_reach_mm: float | None = None
-    trim_band_px: float | None = 12.0
+    trim_band_px: float | None = 6.0
+    resolve_ambiguous: bool = True
+    refine_off_model: bool = True
+    off_model_band_px: float = 10.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -222,7 +238,13 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
 
 def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: BoardConfig,
                     seed: int = 0) -> tuple[np.ndarray, dict]:
-    """Classes (H, W) uint8 (BOARD, UNKNOWN, DIFFERENT) of one frame, and numbers for the report."""
+    """Classes (H, W) uint8 of one frame, and numbers for the report.
+
+    BOARD, UNKNOWN, DIFFERENT as in the module docstring, and AMBIGUOUS: explained only as a shadow on
+    uniform print (white paper or a black square) at this frame's shadow level, which a surface that
+    happens to look like shadowed print (a dark object over a black square) also is; :func:`label_board`
+    decides these pixels by the plane prediction from other views (a shadow lies on the plane).
+    """
     import cv2
 
     H, W = refl.shape
@@ -267,33 +289,40 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     s_lo, s_hi = cfg.shadow_range
     in_range = (s_hat >= s_lo) & (s_hat <= s_hi)
     shadow_like = inner & ~lit & in_range & px_ok & win_ok
-    shadow = shadow_like & (textured | white)
+    strong = shadow_like & textured  # the shadow reproduces the print's pattern: strong evidence
+    weak = shadow_like & white & ~textured
     dark_on_black = inner & ~lit & black & (s_hat <= s_hi) & px_ok
-    # Shadows on the uniformly black print: only where the darkening matches this frame's shadows
-    # elsewhere (the shadowed board is lit by the ambient light alone, so s * A is about constant).
-    # A darker object in front of the print is not taken for it.
+    # Shadows on uniform print (white paper, black squares): only where the darkening matches this
+    # frame's shadow level, measured where a shadow reproduces the pattern (the shadowed board is lit
+    # by the ambient light alone, so s * A is about constant). A surface that merely looks like the
+    # paper somewhat darkened (cream, grey) is not taken for it; a match stays AMBIGUOUS (a dark
+    # object over a black square looks the same).
     s_level = None
-    n_sh = int(shadow.sum())
-    if n_sh >= cfg.min_shadow_px:
+    shadow = strong
+    ref = strong if int(strong.sum()) >= cfg.min_shadow_px else strong | weak
+    if int(ref.sum()) >= cfg.min_shadow_px:
         Am = A.mean(-1)
-        q = s_hat[shadow] * Am[shadow]
+        q = s_hat[ref] * Am[ref]
         s_level = float(np.median(q))
         s_exp = s_level / Am
         spread = max(float(1.4826 * np.median(np.abs(q - s_level))) / s_level, 0.03)
-        shadow_black = dark_on_black & (np.abs(s_hat - s_exp) <= np.maximum(3.0 * spread, 0.06) * s_exp)
-        shadow = shadow | shadow_black
-        dark_on_black &= ~shadow_black
+        level_ok = np.abs(s_hat - s_exp) <= np.maximum(3.0 * spread, 0.06) * s_exp
+        ambiguous = (weak | dark_on_black) & level_ok
+    else:
+        ambiguous = np.zeros_like(strong)
     cls[inner] = DIFFERENT
-    board = lit | shadow
+    board = lit | shadow | ambiguous
     if cfg.open_px > 1:
         # the board is a large connected surface: specks that match it (object texture that happens
         # to look like the print) are not board
         kk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.open_px, cfg.open_px))
         board = cv2.morphologyEx(board.astype(np.uint8), cv2.MORPH_OPEN, kk) > 0
     cls[board] = BOARD
+    cls[board & ambiguous] = AMBIGUOUS
     cls[dark_on_black & ~board] = UNKNOWN
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
                  "board_px": int(inner.sum()), "shadow_px": int(shadow.sum()),
+                 "ambiguous_px": int((board & ambiguous).sum()),
                  "shadow_level": None if s_level is None else round(s_level, 2)}
 
 
@@ -351,11 +380,22 @@ def trim_to_board(proj: np.ndarray, board_px: np.ndarray, band_px: float | None 
 
 
 def table_classes(get, im_ids: list[int], Ks: dict, cam_from_board: dict, spec: BoardSpec, width: int,
-                  height: int, sheets: dict[int, np.ndarray], reach_mm: float, cfg: BoardConfig, wrap):
+                  height: int, sheets: dict[int, np.ndarray], reach_mm: float, cfg: BoardConfig, wrap,
+                  extra_px: dict[int, np.ndarray] | None = None, fit_px: dict[int, np.ndarray] | None = None,
+                  exclude: dict[int, np.ndarray] | None = None, nearest_in_time: bool = False):
     """Per frame (in ``im_ids`` order): classes (H, W) uint8 of the table pixels around the sheet, and
     where the table was predicted (H, W) bool (off the sheet, within ``reach_mm`` of its outline, seen
     by at least 3 of the partner views). The table is the plane z = 0: each frame's table is predicted
-    by the median of ``cfg.table_partners`` other frames warped onto it (:func:`.plane.predict_from_others`)."""
+    by the median of ``cfg.table_partners`` other frames warped onto it (:func:`.plane.predict_from_others`).
+
+    ``extra_px``: per frame, (H, W) bool pixels on the sheet to classify the same way (e.g. shadows
+    that cannot be told from a dark object by the frame alone); ``fit_px``: per frame, (H, W) bool
+    pixels known to be on the plane (the lit board) on which the partners' photometric gains are
+    fitted as well as on the table; ``exclude``: per frame, (H, W) bool pixels of that frame not to use
+    when it predicts the others (where it shows the object). ``reach_mm`` None: no table, only
+    ``extra_px``. ``nearest_in_time``: the partners are the frames nearest in the sequence among those
+    at least 25 degrees away in viewing direction (the light, and so the shadows, change slowly), rather
+    than views spread over all directions."""
     import cv2
 
     from nerfpose.labeling.plane import (
@@ -374,16 +414,31 @@ def table_classes(get, im_ids: list[int], Ks: dict, cam_from_board: dict, spec: 
     out = []
     for k, im in enumerate(wrap(im_ids, desc="table prediction")):
         xy, hit = plane_points(Ks[im], cam_from_board[im], width, height)
-        near = hit & (xy[..., 0] > x0 - reach_mm) & (xy[..., 0] < x1 + reach_mm) & (xy[..., 1] > y0 - reach_mm) \
-            & (xy[..., 1] < y1 + reach_mm) & ~sheets[im]
+        if reach_mm is None:
+            near = np.zeros((height, width), bool)
+        else:
+            near = hit & (xy[..., 0] > x0 - reach_mm) & (xy[..., 0] < x1 + reach_mm) \
+                & (xy[..., 1] > y0 - reach_mm) & (xy[..., 1] < y1 + reach_mm) & ~sheets[im]
+        fit = near.copy()
+        if fit_px is not None and fit_px.get(im) is not None:
+            fit |= fit_px[im] & hit
+        if extra_px is not None and extra_px.get(im) is not None:
+            near |= extra_px[im] & hit
         cls = np.full((height, width), UNKNOWN, np.uint8)
-        if near.sum() < 100:
+        if not near.any() or fit.sum() < 100:
             out.append((cls, np.zeros((height, width), bool)))
             continue
         rgb = get(im)
-        part = pick_partners(dirs, k, cfg.table_partners, 25.0)
+        if nearest_in_time:
+            order = np.argsort(np.abs(np.arange(len(im_ids)) - k), kind="stable")
+            far = dirs[order] @ dirs[k] <= np.cos(np.radians(25.0))
+            part = [int(p) for p in order[far][: cfg.table_partners]]
+        else:
+            part = pick_partners(dirs, k, cfg.table_partners, 25.0)
         others = [(get(im_ids[p]), Ks[im_ids[p]], cam_from_board[im_ids[p]]) for p in part]
-        pred, cnt = predict_from_others(to_linear(rgb), xy, near, others, min_valid=3, seed=int(im))
+        ex = None if exclude is None else [exclude.get(im_ids[p]) for p in part]
+        pred, cnt = predict_from_others(to_linear(rgb), xy, near | fit, others, exclude=ex, min_valid=3,
+                                        seed=int(im), fit_mask=fit)
         ok = near & (cnt >= 3)
         e = plane_residual(rgb, pred, ok)
         board = ok & (e < cfg.table_thr)
@@ -423,6 +478,63 @@ def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
     return keep[lab]
 
 
+def _carve_board(classes: dict, sheets: dict, carve_ids: list[int], Ks: dict, cam_from_board: dict,
+                 spec: BoardSpec, cfg: BoardConfig, px_scale: float) -> HullGrid:
+    """The tolerant visual hull of the non-board regions of ``carve_ids`` (UNKNOWN pixels: no vote)."""
+    close_px = int(round(cfg.close_px * px_scale)) | 1 if cfg.close_px > 1 else 0
+    masks = np.stack([_close(classes[im] != BOARD, close_px) for im in carve_ids])
+    valid = np.stack([sheets[im] & (classes[im] != UNKNOWN) for im in carve_ids])
+    KK = np.stack([Ks[im] for im in carve_ids])
+    TT = np.stack([cam_from_board[im] for im in carve_ids])
+    x0, y0, x1, y1 = board_outline_mm(spec)
+    mg = cfg.footprint_margin_mm
+    hmax = cfg.max_height_mm if cfg.max_height_mm is not None else float(max(spec.size_mm))
+    lo = np.array([x0 - mg, y0 - mg, -hmax])
+    hi = np.array([x1 + mg, y1 + mg, 0.0])
+    hull = visual_hull(masks, KK, TT, lo, hi, n_voxels=cfg.n_voxels, tolerance=cfg.tolerance,
+                       min_views=cfg.min_views, valid=valid)
+    if cfg.base_cut_mm > 0:
+        hull = extrude_base(hull, cfg.base_cut_mm)
+    return hull
+
+
+def refine_off_model(rgb: np.ndarray, mask: np.ndarray, cls: np.ndarray, band_px: float, iters: int = 3,
+                     min_fraction: float = 0.02) -> np.ndarray:
+    """Decide by colour (GrabCut) the part of ``mask`` (H, W) bool that this frame cannot check.
+
+    Where the mask lies over the board or the predicted table, the frame itself says object or not;
+    where it lies over what is not modelled (``cls`` UNKNOWN: walls, far table), only the hull does,
+    and the hull is too large there when no view could carve it (above a tall object seen against
+    the wall). Those pixels are "probably object", the checked ones "surely", the rest of the image
+    within ``band_px`` (px) of the mask "probably background", farther "surely"; GrabCut's colour
+    models then decide the uncertain pixels. Masks with less than ``min_fraction`` unchecked are
+    returned unchanged. ``rgb`` (H, W, 3) uint8 RGB; ``cls`` (H, W) uint8 classes.
+    """
+    import cv2
+
+    unk = mask & (cls == UNKNOWN)
+    if not mask.any() or unk.sum() < min_fraction * mask.sum():
+        return mask
+    H, W = mask.shape
+    b = int(np.ceil(band_px))
+    ys, xs = np.nonzero(mask)
+    y0, y1 = max(ys.min() - 2 * b, 0), min(ys.max() + 2 * b + 1, H)
+    x0, x1 = max(xs.min() - 2 * b, 0), min(xs.max() + 2 * b + 1, W)
+    m = mask[y0:y1, x0:x1]
+    near = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * b + 1, 2 * b + 1))) > 0
+    gc = np.full(m.shape, cv2.GC_BGD, np.uint8)
+    gc[near & ~m] = cv2.GC_PR_BGD
+    gc[m] = cv2.GC_FGD
+    gc[unk[y0:y1, x0:x1]] = cv2.GC_PR_FGD
+    img = np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1])
+    bgd = np.zeros((1, 65), np.float64)
+    fgd = np.zeros((1, 65), np.float64)
+    cv2.grabCut(img, gc, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
+    out = mask.copy()
+    out[y0:y1, x0:x1] = np.isin(gc, (cv2.GC_FGD, cv2.GC_PR_FGD)) & m
+    return out
+
+
 def label_board(
     images: dict[int, np.ndarray] | callable,
     im_ids: list[int],
@@ -443,6 +555,8 @@ def label_board(
         spec: the board. width, height: image size (px).
         progress: optional wrapper for iterables (e.g. tqdm) used by the CLI.
     """
+    import cv2
+
     cfg = cfg or BoardConfig()
     get = images if callable(images) else images.__getitem__
     wrap = progress or (lambda it, **kw: it)
@@ -456,6 +570,9 @@ def label_board(
                                   cfg.supersample, _tex=tex)
         classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im))
         sheets[im] = cov > 0.999
+    ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
+    for im in im_ids:
+        classes[im][ambig[im]] = BOARD
     if cfg.table:
         hmax0 = cfg.max_height_mm if cfg.max_height_mm is not None else float(max(spec.size_mm))
         reach = cfg.table_reach_mm if cfg.table_reach_mm is not None else 2.0 * hmax0
@@ -470,21 +587,24 @@ def label_board(
                          field="board")
     carve_ids = _spread(fitted, cfg.max_carve_views)
     px_scale = width / 640.0
-    close_px = int(round(cfg.close_px * px_scale)) | 1 if cfg.close_px > 1 else 0
     band_px = None if cfg.trim_band_px is None else cfg.trim_band_px * px_scale
-    masks = np.stack([_close(classes[im] != BOARD, close_px) for im in carve_ids])
-    valid = np.stack([sheets[im] for im in carve_ids])
-    KK = np.stack([Ks[im] for im in carve_ids])
-    TT = np.stack([cam_from_board[im] for im in carve_ids])
-    x0, y0, x1, y1 = board_outline_mm(spec)
-    mg = cfg.footprint_margin_mm
-    hmax = cfg.max_height_mm if cfg.max_height_mm is not None else float(max(spec.size_mm))
-    lo = np.array([x0 - mg, y0 - mg, -hmax])
-    hi = np.array([x1 + mg, y1 + mg, 0.0])
-    hull = visual_hull(masks, KK, TT, lo, hi, n_voxels=cfg.n_voxels, tolerance=cfg.tolerance,
-                       min_views=cfg.min_views, valid=valid)
-    if cfg.base_cut_mm > 0:
-        hull = extrude_base(hull, cfg.base_cut_mm)
+    hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale)
+    if cfg.table and cfg.resolve_ambiguous and any(a.any() for a in ambig.values()):
+        # Ambiguous pixels (a shadow on uniform print, or a surface that looks like one): a shadow lies
+        # on the plane, so the other views, warped through the plane where the first hull does not
+        # hide it, show the same there; the object does not.
+        proj1 = HullProjector(hull)
+        k5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+        excl = {im: cv2.dilate(proj1.mask(Ks[im], cam_from_board[im], width, height).astype(np.uint8), k5) > 0
+                for im in im_ids}
+        fit_px = {im: (classes[im] == BOARD) & ~ambig[im] for im in im_ids}
+        res_t = table_classes(get, im_ids, Ks, cam_from_board, spec, width, height, sheets, None, cfg, wrap,
+                              extra_px=ambig, fit_px=fit_px, exclude=excl, nearest_in_time=True)
+        for im, (cls_t, pred_ok) in zip(im_ids, res_t):
+            refuted = ambig[im] & pred_ok & (cls_t != BOARD)
+            classes[im] = np.where(refuted, UNKNOWN, classes[im]).astype(np.uint8)
+            ambig[im] &= ~pred_ok  # decided
+        hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale)
     log.info("hull: %.0f cm^3 in a %s grid of %.2f mm voxels", hull.volume_mm3() / 1000, hull.field.shape,
              hull.voxel_mm)
     proj = HullProjector(hull)
@@ -492,8 +612,11 @@ def label_board(
     for im in wrap(im_ids, desc="back-projection"):
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
         board_px = classes[im] == BOARD
-        m = _clean(trim_to_board(P, board_px, band_px), cfg.min_component_px)
+        m = _clean(trim_to_board(P, board_px & ~ambig[im], band_px), cfg.min_component_px)
         fl = []
+        if cfg.refine_off_model and m.any():
+            m = _clean(refine_off_model(get(im), m, classes[im], cfg.off_model_band_px * px_scale),
+                       cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 

@@ -105,3 +105,72 @@ def test_table_classes_see_the_empty_table(tiny_capture):
     assert n_board / n_pred > 0.6  # the empty table is predicted from the other views (~0.76 at 160x120)
     if n_obj > 50:
         assert n_obj_diff / n_obj > 0.6  # the object against the table differs from it
+
+
+def _flat_board_frame(seed: int = 0):
+    """A board seen from above (320x240), rendered as 40 + 180 * reflectance grey levels plus noise."""
+    from nerfpose.capture.board import BoardSpec
+    from nerfpose.labeling.board_method import predict_board
+
+    spec = BoardSpec()
+    w, h = spec.size_mm
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    T = look_at(np.array([w / 2 + 5.0, h / 2 + 3.0, -300.0]), np.array([w / 2, h / 2, 0.0]), up=np.array([0, -1.0, 0]))
+    refl, cov = predict_board(spec, K, T, 320, 240)
+    pred = 40.0 + 180.0 * np.repeat(refl[..., None], 3, axis=-1)
+    noise = np.random.default_rng(seed).normal(0.0, 1.5, pred.shape)
+    return refl, cov, pred, noise
+
+
+def test_shadow_level_separates_shadows_from_board_like_surfaces():
+    """A shadow (one darkening factor over the print) is board; a cream patch over uniform white paper,
+    darker than the paper but not at the frame's shadow level, is not."""
+    from nerfpose.labeling.board_method import AMBIGUOUS, BOARD, DIFFERENT, BoardConfig, classify_pixels
+
+    refl, cov, pred, noise = _flat_board_frame()
+    img = pred.copy()
+    img[80:160, 40:120] *= 0.6  # a shadow over squares and their edges
+    cream = np.zeros(refl.shape, bool)
+    cream[80:160, 190:270] = True
+    img[cream] *= np.array([0.90, 0.88, 0.82])  # a cream surface over the same kind of area
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    cls, info = classify_pixels(rgb, refl, cov, BoardConfig())
+    assert info["board_fit"] and info["shadow_level"] is not None
+    sh = np.zeros_like(cream)
+    sh[84:156, 44:116] = True
+    assert np.isin(cls[sh], (BOARD, AMBIGUOUS)).mean() > 0.95
+    import cv2
+
+    white = cream & (cv2.erode(refl, np.ones((9, 9), np.uint8)) > 0.99)  # uniform paper (no print nearby)
+    white[:84] = False
+    white[156:] = False
+    assert white.sum() > 200
+    assert (cls[white] == DIFFERENT).mean() > 0.9
+
+
+def test_refine_off_model_cuts_a_bulge_against_the_wall():
+    """Mask pixels over what is not modelled are decided by colour: the wall-coloured bulge goes, the
+    object's own pixels stay; a mask checked everywhere is returned unchanged."""
+    from nerfpose.labeling.board_method import BOARD, DIFFERENT, UNKNOWN, refine_off_model
+
+    rng = np.random.default_rng(1)
+    H, W = 120, 160
+    img = np.empty((H, W, 3), np.float64)
+    img[:] = (120, 122, 125)  # the wall
+    img[60:] = (200, 200, 200)  # the board
+    obj = np.zeros((H, W), bool)
+    obj[30:100, 50:110] = True
+    stripes = (np.arange(W)[None, :] // 6) % 2 == 0
+    img[obj & stripes] = (30, 160, 60)
+    img[obj & ~stripes] = (200, 60, 40)
+    rgb = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    cls = np.full((H, W), BOARD, np.uint8)
+    cls[:60] = UNKNOWN
+    cls[obj & (np.arange(H)[:, None] >= 60)] = DIFFERENT
+    mask = obj.copy()
+    mask[12:30, 55:105] = True  # the hull's bulge above the object, against the wall
+    out = refine_off_model(rgb, mask, cls, band_px=8.0)
+    assert out[obj].mean() > 0.97
+    assert out[12:30, 55:105].mean() < 0.1
+    checked = np.full((H, W), DIFFERENT, np.uint8)
+    assert np.array_equal(refine_off_model(rgb, mask, checked, band_px=8.0), mask)

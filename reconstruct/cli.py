@@ -47,8 +47,8 @@ def free_cores() -> int:
 def run(args: argparse.Namespace) -> int:
     import torch
     import yaml
-    from tqdm import tqdm
 
+    from nerfpose.progress import progress_bar
     from nerfpose.reconstruct.run import reconstruct
     from nerfpose.reconstruct.train import ReconstructConfig
 
@@ -72,14 +72,15 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--device cuda: no CUDA device available", field="--device")
     if device == "cpu":
         torch.set_num_threads(args.threads or free_cores())
-    bar = tqdm(total=cfg.iters, desc="reconstruct", unit="it")
+    bar = progress_bar(total=cfg.iters, desc="reconstruct", unit="it")
 
     def cb(s):
         if bar.n == 0 and s.it > 1:
             bar.update(s.it - 1)
         bar.update(1)
         if s.it % 10 == 0:
-            bar.set_postfix(loss=f"{s.loss:.4f}", psnr=f"{s.psnr:.1f}", iou=f"{s.iou:.3f}", spr=f"{s.samples_per_ray:.1f}")
+            bar.set_postfix(loss=f"{s.loss:.4f}", psnr=f"{s.psnr:.1f}", iou=f"{s.iou:.3f}", spr=f"{s.samples_per_ray:.1f}",
+                            refresh=False)
 
     try:
         res = reconstruct(args.scene_dir, out=args.out, obj_id=args.obj_id, gt_id=args.gt_id, cfg=cfg,

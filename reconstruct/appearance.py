@@ -78,9 +78,12 @@ def shade_samples(albedo: torch.Tensor, normal: torch.Tensor, sh: Shading, ray: 
     return albedo * (amb + lam)
 
 
-def finish(c_lin: torch.Tensor, sh: Shading) -> torch.Tensor:
-    """Pixel colours (R, 3) in [0, 1]-ish sRGB from composited linear colours (R, 3) of R rays."""
-    return srgb_from_linear(torch.exp(sh.log_gain) * c_lin)
+def finish(c_lin: torch.Tensor, sh: Shading, over: torch.Tensor | None = None) -> torch.Tensor:
+    """Pixel colours (R, 3) in [0, 1]-ish sRGB from composited linear colours (R, 3) of R rays; ``over``
+    (R, 3): linear light added after the exposure gain (what the object is composited over, already
+    weighted by ``1 - opacity``)."""
+    c = torch.exp(sh.log_gain) * c_lin
+    return srgb_from_linear(c if over is None else c + over)
 
 
 class Appearance(torch.nn.Module):
@@ -160,10 +163,8 @@ def fit_shading(samples: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.T
         for g in opt.param_groups:
             g["lr"] = lr * (0.1 ** (k / max(1, iters)))
         sh = Shading(amb, light, lg)
-        c_lin = torch.exp(lg) * zero.index_add(0, pix, w[:, None] * shade_samples(alb, nrm, sh, ray0)) / group
-        if bg is not None:
-            c_lin = c_lin + bg
-        loss = ((srgb_from_linear(c_lin) - target) ** 2).mean()
+        c_lin = zero.index_add(0, pix, w[:, None] * shade_samples(alb, nrm, sh, ray0)) / group
+        loss = ((finish(c_lin, sh, bg) - target) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from nerfpose.reconstruct.appearance import GAMMA, Shading, shade_samples, srgb_from_linear
+from nerfpose.reconstruct.appearance import GAMMA, Shading, finish, shade_samples
 from nerfpose.reconstruct.field import GridField
 
 
@@ -124,6 +124,11 @@ def _packed(o, d, near, far, field: GridField, step: float, generator, t_cut: fl
     return ray, t
 
 
+def _scale_grad(x: torch.Tensor, k: float) -> torch.Tensor:
+    """``x`` whose gradient is scaled by ``k`` (the value is unchanged)."""
+    return x if k == 1.0 else x.detach() + k * (x - x.detach())
+
+
 def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,
                 step: float, generator: torch.Generator | None = None, t_cut: float = 1e-3,
                 rgb: bool = True, rgb_geometry_grad: float = 1.0, shading: Shading | None = None,
@@ -154,7 +159,7 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     opacity = zeros.index_add(0, ray, w)
     dist = zeros.index_add(0, ray, w * t)
     xyz = torch.zeros(R, 3, dtype=w.dtype, device=w.device).index_add(0, ray, w[:, None] * pts)
-    wc = w if rgb_geometry_grad == 1.0 else w.detach() + rgb_geometry_grad * (w - w.detach())
+    wc = _scale_grad(w, rgb_geometry_grad)
     g = int(group)
     if R % g:
         raise ValueError(f"{R} rays are not a whole number of groups of {g}")
@@ -163,17 +168,12 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     if g > 1:
         opacity, dist, xyz = opacity.view(P, g).mean(1), dist.view(P, g).mean(1), xyz.view(P, g, 3).mean(1)
     if background is not None:
-        opc = opacity if rgb_geometry_grad == 1.0 else \
-            opacity.detach() + rgb_geometry_grad * (opacity - opacity.detach())
-        opc = (1 - opc).clamp_min(0)[:, None]
+        opc = (1 - _scale_grad(opacity, rgb_geometry_grad)).clamp_min(0)[:, None]
     if rgb and shading is not None:
         sh = shading.per_ray(P)
         col = shade_samples(col, field.query_normals(pts.detach()), sh, pix)
         c_lin = torch.zeros(P, 3, dtype=w.dtype, device=w.device).index_add(0, pix, wc[:, None] * col) / g
-        c_lin = torch.exp(sh.log_gain) * c_lin
-        if background is not None:
-            c_lin = c_lin + opc * background.clamp(0, 1) ** GAMMA
-        out_rgb = srgb_from_linear(c_lin)
+        out_rgb = finish(c_lin, sh, None if background is None else opc * background.clamp(0, 1) ** GAMMA)
     elif rgb:
         out_rgb = torch.zeros(P, 3, dtype=w.dtype, device=w.device).index_add(0, pix, wc[:, None] * col) / g
         if background is not None:

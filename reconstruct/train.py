@@ -461,7 +461,9 @@ class Reconstructor:
     def tv_loss(self) -> torch.Tensor:
         """The weighted total variation of the logits over random occupied voxels (see ``w_tv``)."""
         f, cfg = self.field, self.cfg
-        occ = torch.nonzero(f.occ.view(-1))[:, 0]
+        if getattr(self, "_tv_occ", (None,))[0] is not f.occ:  # the occupancy grid is replaced on update
+            self._tv_occ = (f.occ, torch.nonzero(f.occ.view(-1))[:, 0])
+        occ = self._tv_occ[1]
         if len(occ) == 0:
             return torch.zeros((), device=self.device)
         sel = occ[torch.randint(len(occ), (cfg.tv_voxels,), generator=self.gen, device=self.device)]

@@ -3,8 +3,11 @@
 Frames: the grid lives in the NeRF frame (``nerf``), metric (mm), in the axis-aligned box
 ``[lo, hi]``; voxel centres at ``lo + i * voxel`` (cubic voxels). One tensor of 4 channels holds the
 density logit (channel 0) and the colour logits (channels 1-3); it is read by trilinear
-``grid_sample`` (``align_corners=True``). Density ``sigma = softplus(raw) / sigma_ref_mm`` in 1/mm,
-colour ``sigmoid(logits)`` in [0, 1].
+interpolation (``align_corners=True`` in ``grid_sample`` terms). Density ``sigma = softplus(raw) /
+sigma_ref_mm`` in 1/mm, colour ``sigmoid(logits)`` in [0, 1]. Optionally (``colour_upsample`` k > 1)
+the colour lives in its own grid over the same box with voxels k times smaller (a texture is finer
+than the geometry needs); its gradient is kept sparse (only the rows a batch touched, see
+:meth:`GridField.take_grads`), so its size does not slow a step down.
 
 Also here: the visual hull of the masks (initialisation and box), computed in the world frame.
 """
@@ -32,21 +35,45 @@ def grid_shape(lo: np.ndarray, hi: np.ndarray, n_max: int) -> tuple[np.ndarray, 
     return lo, hi, (int(n[2]), int(n[1]), int(n[0]))
 
 
-class _GatherRows(torch.autograd.Function):
-    """``values[idx]`` whose backward is a dense ``index_add`` (cheaper than autograd's index_put)."""
+class RowGrads:
+    """Gradient rows of a (V, C) grid accumulated by :class:`_SinkGather`: a persistent (V, C) buffer
+    and a touched-row mask, emptied by :meth:`take` at a cost that grows with the rows touched, not V
+    (no dense gradient is allocated, zeroed or scanned per step)."""
+
+    def __init__(self, n: int, c: int, dtype: torch.dtype, device) -> None:
+        self.buf = torch.zeros(n, c, dtype=dtype, device=device)
+        self.touched = torch.zeros(n, dtype=torch.bool, device=device)
+
+    def add(self, idx: torch.Tensor, g: torch.Tensor) -> None:
+        """Accumulate gradients ``g`` (N, C) of rows ``idx`` (N,) (repeats allowed)."""
+        self.buf.index_add_(0, idx, g)
+        self.touched[idx] = True
+
+    def take(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(rows (U,) ascending, summed gradients (U, C)) since the last call, or None; resets them."""
+        rows = torch.nonzero(self.touched)[:, 0]
+        if len(rows) == 0:
+            return None
+        g = self.buf.index_select(0, rows)
+        self.buf.index_fill_(0, rows, 0.0)
+        self.touched[rows] = False
+        return rows, g
+
+
+class _SinkGather(torch.autograd.Function):
+    """``values[idx]`` whose backward adds into a :class:`RowGrads` instead of ``values.grad``."""
 
     @staticmethod
-    def forward(ctx, values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    def forward(ctx, values: torch.Tensor, idx: torch.Tensor, sink: RowGrads) -> torch.Tensor:
         ctx.save_for_backward(idx)
-        ctx.n = values.shape[0]
+        ctx.sink = sink
         return values.index_select(0, idx.reshape(-1)).view(idx.shape + values.shape[1:])
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
         (idx,) = ctx.saved_tensors
-        g = torch.zeros((ctx.n,) + grad.shape[idx.dim():], dtype=grad.dtype, device=grad.device)
-        g.index_add_(0, idx.reshape(-1), grad.reshape((-1,) + grad.shape[idx.dim():]))
-        return g, None
+        ctx.sink.add(idx.reshape(-1), grad.reshape((-1,) + grad.shape[idx.dim():]))
+        return None, None, None
 
 
 class LazyAdam:
@@ -66,14 +93,22 @@ class LazyAdam:
         self.k = 0
 
     @torch.no_grad()
-    def step(self) -> int:
-        g = self.param.grad
-        if g is None:
-            return 0
-        rows = torch.nonzero(g.abs().sum(1) > 0)[:, 0]
+    def step(self, got: tuple[torch.Tensor, torch.Tensor] | None = None) -> int:
+        """Update the rows of ``got`` ((rows, grads), e.g. :meth:`GridField.take_grads`), or else the
+        rows of the parameter's dense ``.grad`` that are non-zero; returns the rows updated."""
+        if got is None:
+            g = self.param.grad
+            if g is None:
+                return 0
+            rows = torch.nonzero(g.abs().sum(1) > 0)[:, 0]
+            got = rows, g.index_select(0, rows)
+        return self.step_rows(*got)
+
+    @torch.no_grad()
+    def step_rows(self, rows: torch.Tensor, gr: torch.Tensor) -> int:
+        """The Adam update of the (unique) ``rows`` (U,) whose gradient is ``gr`` (U, C)."""
         self.k += 1
         b1, b2 = self.betas
-        gr = g.index_select(0, rows)
         m = self.m.index_select(0, rows).mul_(b1).add_(gr, alpha=1 - b1)
         v = self.v.index_select(0, rows).mul_(b2).addcmul_(gr, gr, value=1 - b2)
         self.m.index_copy_(0, rows, m)
@@ -99,7 +134,8 @@ class GridField(torch.nn.Module):
     """Density + RGB voxel grid in the box ``[lo, hi]`` (NeRF frame, mm).
 
     The values are one (V, 4) parameter over the voxels in (z, y, x) order, read by trilinear
-    interpolation of gathered rows: a batch's gradient touches only the voxels its samples fall in, and
+    interpolation of gathered rows (:meth:`gather`): a batch's gradient touches only the voxels its
+    samples fall in, is collected per grid by :meth:`take_grads` (never as a dense ``.grad``), and
     :class:`LazyAdam` updates only those rows.
 
     Args:
@@ -108,7 +144,7 @@ class GridField(torch.nn.Module):
         sigma_ref_mm: density unit: ``sigma = softplus(raw) / sigma_ref_mm``.
     """
 
-    def __init__(self, lo, hi, shape: tuple[int, int, int], sigma_ref_mm: float) -> None:
+    def __init__(self, lo, hi, shape: tuple[int, int, int], sigma_ref_mm: float, colour_upsample: int = 1) -> None:
         super().__init__()
         self.register_buffer("lo", torch.as_tensor(np.asarray(lo), dtype=torch.float32))
         self.register_buffer("hi", torch.as_tensor(np.asarray(hi), dtype=torch.float32))
@@ -117,6 +153,15 @@ class GridField(torch.nn.Module):
         self.values = torch.nn.Parameter(torch.zeros(int(np.prod(shape)), 4))
         self.register_buffer("occ", torch.ones(self._shape, dtype=torch.bool))
         self.register_buffer("normals", torch.zeros(int(np.prod(shape)), 3))
+        self.colour_upsample = int(colour_upsample)
+        if self.colour_upsample < 1:
+            raise ValueError(f"colour_upsample must be >= 1, got {colour_upsample}")
+        self.colour: torch.nn.Parameter | None = None
+        if self.colour_upsample > 1:
+            k = self.colour_upsample
+            self._cshape = tuple((n - 1) * k + 1 for n in self._shape)
+            self.colour = torch.nn.Parameter(torch.zeros(int(np.prod(self._cshape)), 3))
+        self._sinks: dict[str, RowGrads] = {}
         self._update_coarse()
 
     #: coarse occupancy cell, in voxels
@@ -151,9 +196,9 @@ class GridField(torch.nn.Module):
     def voxel_mm(self) -> float:
         return float((self.hi[0] - self.lo[0]) / (self._shape[2] - 1))
 
-    def centres(self) -> torch.Tensor:
-        """Voxel centres (nz, ny, nx, 3) as (x, y, z) mm."""
-        nz, ny, nx = self._shape
+    def centres(self, colour: bool = False) -> torch.Tensor:
+        """Voxel centres (nz, ny, nx, 3) as (x, y, z) mm (of the colour grid with ``colour``)."""
+        nz, ny, nx = self.colour_shape if colour else self._shape
         dev = self.lo.device
         axes = [torch.linspace(float(self.lo[i]), float(self.hi[i]), n, device=dev) for i, n in enumerate((nx, ny, nz))]
         z, y, x = torch.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
@@ -162,11 +207,18 @@ class GridField(torch.nn.Module):
     def _normalise(self, pts: torch.Tensor) -> torch.Tensor:
         return (pts - self.lo) / (self.hi - self.lo) * 2 - 1
 
-    def _corners(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Flat indices (P, 8) and trilinear weights (P, 8) of points (P, 3) (clamped to the box)."""
-        nz, ny, nx = self._shape
+    @property
+    def colour_shape(self) -> tuple[int, int, int]:
+        """(nz, ny, nx) of the colour grid (the density grid's without ``colour_upsample``)."""
+        return self._cshape if self.colour is not None else self._shape
+
+    def _corners(self, pts: torch.Tensor, colour: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat indices (P, 8) and trilinear weights (P, 8) of points (P, 3) (clamped to the box), in the
+        density grid or (``colour``) in the colour grid."""
+        nz, ny, nx = self.colour_shape if colour else self._shape
+        vox = self.voxel_mm / (self.colour_upsample if colour else 1)
         n = torch.tensor([nx, ny, nz], device=pts.device, dtype=pts.dtype)
-        f = ((pts - self.lo) / self.voxel_mm).clamp(min=0)
+        f = ((pts - self.lo) / vox).clamp(min=0)
         f = torch.minimum(f, n - 1.0001)
         i0 = torch.floor(f)
         w1 = f - i0
@@ -184,14 +236,43 @@ class GridField(torch.nn.Module):
     def query(self, pts: torch.Tensor, rgb: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Density (P,) 1/mm and colour (P, 3) at points (P, 3) mm (NeRF frame); zero outside the box."""
         idx, w = self._corners(pts)
-        if rgb:
-            v = (_GatherRows.apply(self.values, idx) * w[..., None]).sum(1)
-        else:
+        if rgb and self.colour is None:
+            v = (self.gather(idx) * w[..., None]).sum(1)
+        elif torch.is_grad_enabled() and self.values.requires_grad:
+            v = (self.gather(idx)[..., 0] * w).sum(1)[:, None]
+        else:  # density only, no gradient: gather one channel
             v = (self.values[:, 0][idx] * w).sum(1)[:, None]
         sigma = F.softplus(v[:, 0]) / self.sigma_ref_mm
         inside = (pts >= self.lo).all(-1) & (pts <= self.hi).all(-1)
         sigma = torch.where(inside, sigma, torch.zeros_like(sigma))
-        return sigma, (torch.sigmoid(v[:, 1:4]) if rgb else None)
+        if not rgb:
+            return sigma, None
+        if self.colour is None:
+            return sigma, torch.sigmoid(v[:, 1:4])
+        cidx, cw = self._corners(pts, colour=True)
+        return sigma, torch.sigmoid((self.gather(cidx, colour=True) * cw[..., None]).sum(1))
+
+    def gather(self, idx: torch.Tensor, colour: bool = False) -> torch.Tensor:
+        """Rows ``idx`` (...) of the values (..., 4) or of the separate colour grid (..., 3). With
+        gradients on, their gradient goes to a per-grid :class:`RowGrads` (see :meth:`take_grads`)."""
+        param = self.colour if colour else self.values
+        if not (torch.is_grad_enabled() and param.requires_grad):
+            return param.index_select(0, idx.reshape(-1)).view(idx.shape + param.shape[1:])
+        key = "colour" if colour else "values"
+        sink = self._sinks.get(key)
+        if sink is None or sink.buf.shape != param.shape:
+            sink = self._sinks[key] = RowGrads(param.shape[0], param.shape[1], param.dtype, param.device)
+        return _SinkGather.apply(param, idx, sink)
+
+    def take_grads(self, colour: bool = False) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(rows (U,), summed gradients (U, C)) of the values (or colour grid) read through
+        :meth:`gather` since the last call, after ``backward``; None when none. Resets them."""
+        sink = self._sinks.get("colour" if colour else "values")
+        return None if sink is None else sink.take()
+
+    def clear_grads(self) -> None:
+        for sink in self._sinks.values():
+            sink.take()
 
     def query_normals(self, pts: torch.Tensor) -> torch.Tensor:
         """Unit outward normals (P, 3) at points (P, 3) mm, trilinear from :attr:`normals` (no gradient;
@@ -258,9 +339,11 @@ class GridField(torch.nn.Module):
         return float(self.occ.float().mean())
 
     @torch.no_grad()
-    def resampled(self, lo, hi, shape: tuple[int, int, int]) -> GridField:
-        """A new field over the box ``[lo, hi]`` with ``shape`` voxels, trilinear from this one."""
-        new = GridField(lo, hi, shape, self.sigma_ref_mm).to(self.lo.device)
+    def resampled(self, lo, hi, shape: tuple[int, int, int], colour_upsample: int | None = None) -> GridField:
+        """A new field over the box ``[lo, hi]`` with ``shape`` voxels, trilinear from this one (with
+        ``colour_upsample``, default this field's, for its colour grid)."""
+        k = self.colour_upsample if colour_upsample is None else colour_upsample
+        new = GridField(lo, hi, shape, self.sigma_ref_mm, k).to(self.lo.device)
         pts = new.centres().view(-1, 3)
         g = self._normalise(pts).view(1, 1, 1, -1, 3)
         v = F.grid_sample(self.grid, g, mode="bilinear", padding_mode="border", align_corners=True)
@@ -268,6 +351,12 @@ class GridField(torch.nn.Module):
         inside = ((pts >= self.lo) & (pts <= self.hi)).all(-1)
         v[:, 0] = torch.where(inside, v[:, 0], torch.full_like(v[:, 0], -10.0))
         new.values.data.copy_(v)
+        if new.colour is not None:
+            cpts = new.centres(colour=True).view(-1, 3)
+            cg = self._normalise(cpts).view(1, 1, 1, -1, 3)
+            src = self.grid[:, 1:] if self.colour is None else self.colour.T.reshape((1, 3) + self._cshape)
+            c = F.grid_sample(src, cg, mode="bilinear", padding_mode="border", align_corners=True)
+            new.colour.data.copy_(c.view(3, -1).T)
         new.update_occupancy()
         return new
 

@@ -234,7 +234,9 @@ def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: in
                "sigma_ref_mm": f.sigma_ref_mm, "s": rec.s, "board_from_nerf": torch.as_tensor(board_from_nerf),
                "obj_from_nerf": torch.as_tensor(model.obj_from_nerf), "P0": torch.as_tensor(P0),
                "reference_im_id": int(rec.scene.im_ids[0]), "cfg": rec.cfg.to_dict(),
-               "train_im_ids": torch.as_tensor(rec.scene.im_ids)}
+               "train_im_ids": torch.as_tensor(rec.scene.im_ids), "colour_upsample": f.colour_upsample}
+    if f.colour is not None:
+        weights["colour"] = f.colour.detach().cpu()
     if rec.appearance is not None:
         weights["appearance"] = {k: v.detach().cpu() for k, v in rec.appearance.state_dict().items()}
     from nerfpose.atomic import atomic_open

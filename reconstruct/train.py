@@ -69,6 +69,10 @@ class ReconstructConfig:
     """Adam learning rate of P0's rotation (rad); the rotation is a gauge (unobservable)."""
     grid: tuple[int, ...] = (40, 80, 128)
     """Voxels along the box's longest side, per coarse-to-fine stage."""
+    colour_upsample: int = 1
+    """The colour grid's voxels are this many times smaller than the density grid's (1: one grid of
+    4 channels). A texture can be finer than the geometry needs: 2 lets the colour hold detail at
+    about half a pixel on the synthetic captures, at 8x the colour memory."""
     stage_at: tuple[float, ...] = (0.0, 0.15, 0.45)
     """Fraction of ``iters`` at which each stage starts."""
     occ_every: int = 32
@@ -209,7 +213,8 @@ class Reconstructor:
         corners = np.array([[x, y, z] for x in (lo_n[0], hi_n[0]) for y in (lo_n[1], hi_n[1]) for z in (lo_n[2], hi_n[2])])
         self.s = float(np.linalg.norm(corners, axis=1).max() * 1.05)
         lo_g, hi_g, shape = grid_shape(lo_n, hi_n, cfg.grid[0])
-        self.field = GridField(lo_g, hi_g, shape, sigma_ref_mm=float((hi_g - lo_g).max() / (cfg.grid[0] - 1))).to(self.device)
+        self.field = GridField(lo_g, hi_g, shape, sigma_ref_mm=float((hi_g - lo_g).max() / (cfg.grid[0] - 1)),
+                               colour_upsample=cfg.colour_upsample).to(self.device)
         self._init_from_hull(hull, hlo - centre_w, hhi - centre_w)
         # Per-frame appearance (lights from above: up = -z of the board = of the initial NeRF frame).
         self.appearance = Appearance(N, up=(0.0, 0.0, -1.0)).to(self.device) if cfg.appearance == "lambert" else None
@@ -315,6 +320,7 @@ class Reconstructor:
 
     def _make_optimisers(self) -> None:
         self.opt = LazyAdam(self.field.values, lr=self.cfg.lr)
+        self.opt_c = LazyAdam(self.field.colour, lr=self.cfg.lr) if self.field.colour is not None else None
         if self.appearance is not None and not hasattr(self, "opt_app"):
             self.opt_app = torch.optim.Adam(self.appearance.parameters(), lr=self.cfg.lr_app)
 
@@ -413,6 +419,9 @@ class Reconstructor:
         frac = self.it / max(1, cfg.iters)
         decay = cfg.lr_final_ratio ** frac
         self.opt.lr = cfg.lr * decay
+        if self.opt_c is not None:
+            self.opt_c.lr = cfg.lr * decay
+        self.field.clear_grads()
         if self.appearance is not None:
             for g in self.opt_app.param_groups:
                 g["lr"] = cfg.lr_app * decay
@@ -443,7 +452,13 @@ class Reconstructor:
         self.opt.zero_grad()
         self.pose.xi.grad = None
         loss.backward()
-        self.opt.step()
+        got = self.field.take_grads()
+        if got is not None:
+            self.opt.step(got)
+        if self.opt_c is not None:
+            got = self.field.take_grads(colour=True)
+            if got is not None:
+                self.opt_c.step(got)
         if self.appearance is not None:
             self.opt_app.step()
         self._pose_step(decay)
@@ -469,12 +484,23 @@ class Reconstructor:
         sel = occ[torch.randint(len(occ), (cfg.tv_voxels,), generator=self.gen, device=self.device)]
         nz, ny, nx = f.shape
         x, y, z = sel % nx, (sel // nx) % ny, sel // (nx * ny)
-        w = torch.tensor([cfg.w_tv] + [cfg.w_tv_rgb] * 3, device=self.device)
-        v0 = f.values[sel]
-        tv = torch.zeros((), device=self.device)
-        for ok, stride in ((x + 1 < nx, 1), (y + 1 < ny, nx), (z + 1 < nz, nx * ny)):
-            nb = torch.where(ok, sel + stride, sel)  # no neighbour at the far faces: zero difference
-            tv = tv + (((f.values[nb] - v0) ** 2) * w).sum(-1).mean()
+        sep = f.colour is not None
+        w = torch.tensor([cfg.w_tv] + ([] if sep else [cfg.w_tv_rgb] * 3), device=self.device)
+        nbs = [torch.where(ok, sel + stride, sel)  # no neighbour at the far faces: zero difference
+               for ok, stride in ((x + 1 < nx, 1), (y + 1 < ny, nx), (z + 1 < nz, nx * ny))]
+        rows = f.gather(torch.stack([sel] + nbs, -1))[..., :len(w)]  # (N, 4 voxels, channels)
+        tv = (((rows[:, 1:] - rows[:, :1]) ** 2) * w).sum(-1).sum(-1).mean()
+        if sep and cfg.w_tv_rgb > 0:  # the colour grid: the same voxels' corners at its resolution
+            k = f.colour_upsample
+            cz, cy, cx = f.colour_shape
+            jitter = torch.randint(k, (3, len(sel)), generator=self.gen, device=self.device)
+            X, Y, Z = ((a * k + j).clamp_max(n - 1) for a, j, n in ((x, jitter[0], cx), (y, jitter[1], cy),
+                                                                   (z, jitter[2], cz)))
+            c0 = (Z * cy + Y) * cx + X
+            nbs = [torch.where(ok, c0 + stride, c0) for ok, stride in
+                   ((X + 1 < cx, 1), (Y + 1 < cy, cx), (Z + 1 < cz, cx * cy))]
+            rows = f.gather(torch.stack([c0] + nbs, -1), colour=True)
+            tv = tv + cfg.w_tv_rgb * ((rows[:, 1:] - rows[:, :1]) ** 2).sum(-1).sum(-1).mean()
         return tv
 
     def _pose_step(self, decay: float) -> None:
@@ -503,6 +529,7 @@ class Reconstructor:
             "im_ids": torch.as_tensor(self.scene.im_ids),
             "values": f.values.detach().clone(), "shape": list(f.shape), "lo": f.lo.clone(), "hi": f.hi.clone(), "occ": f.occ.clone(),
             "sigma_ref_mm": f.sigma_ref_mm,
+            **({"colour": f.colour.detach().clone(), "opt_c": self.opt_c.state_dict()} if f.colour is not None else {}),
             "pose_init": self.pose.init.clone(), "pose_xi": self.pose.xi.detach().clone(),
             "t_scale": self.pose.t_scale.clone(), "s": self.s, "radius_mm": self.radius_mm,
             "world_from_nerf_init": torch.as_tensor(self.world_from_nerf_init),
@@ -524,9 +551,11 @@ class Reconstructor:
         self.it, self.stage, self.s, self.radius_mm = int(sd["it"]), int(sd["stage"]), float(sd["s"]), float(sd["radius_mm"])
         dev = self.device
         self.field = GridField(sd["lo"].cpu().numpy(), sd["hi"].cpu().numpy(), tuple(sd["shape"]),
-                               float(sd["sigma_ref_mm"])).to(dev)
+                               float(sd["sigma_ref_mm"]), colour_upsample=self.cfg.colour_upsample).to(dev)
         with torch.no_grad():
             self.field.values.copy_(sd["values"].to(dev))
+            if self.field.colour is not None:
+                self.field.colour.copy_(sd["colour"].to(dev))
         self.field.occ = sd["occ"].to(dev)
         self.field._update_coarse()
         self.field.normals = sd["normals"].to(dev)
@@ -536,6 +565,8 @@ class Reconstructor:
             self.pose.xi.copy_(sd["pose_xi"].to(dev))
         self._make_optimisers()
         self.opt.load_state_dict(sd["opt"])
+        if self.opt_c is not None:
+            self.opt_c.load_state_dict(sd["opt_c"])
         if self.appearance is not None:
             self.appearance.load_state_dict(sd["appearance"])
             self.opt_app.load_state_dict(sd["opt_app"])

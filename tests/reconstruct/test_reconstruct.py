@@ -385,9 +385,57 @@ def test_tv_prior_smooths_and_leaves_constant_fields_alone(tmp_path):
     # unit-variance noise: E[(a - b)^2] = 2 per channel, 3 directions (minus the far faces' zeros)
     assert 0.6 * 3 * 2 * 2.5 < float(tv.detach()) < 3 * 2 * 2.5 * 1.05, float(tv.detach())
     tv.backward()
-    assert rec.field.values.grad is not None and rec.field.values.grad.abs().sum() > 0
+    got = rec.field.take_grads()
+    assert got is not None and got[1].abs().sum() > 0 and rec.field.values.grad is None
     # with the prior on, a fit runs and lowers the roughness of a noisy start
     rec2 = Reconstructor(scene, cfg)
     before = float(rec2.tv_loss().detach())
     rec2.fit()
     assert np.isfinite(before) and float(rec2.tv_loss().detach()) < before
+
+
+def test_fine_colour_grid_resume_and_sparse_update(tmp_path):
+    """colour_upsample=2: a separate colour grid (voxels half the size) trained through sparse row updates;
+    resume after a 'kill' gives the same weights, and the sparse gradient equals autograd's dense one."""
+    torch.set_num_threads(1)
+    make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
+    scene = load_scene(tmp_path / "s")
+    cfg = ReconstructConfig(iters=24, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
+                            colour_upsample=2, w_tv=1e-3, w_tv_rgb=1e-3)
+    a = Reconstructor(scene, cfg)
+    a.fit()
+    f = a.field
+    assert f.colour is not None and f.colour_shape == tuple(2 * (n - 1) + 1 for n in f.shape)
+    assert float(f.colour.detach().abs().sum()) > 0  # the colour grid was trained
+    b = Reconstructor(scene, cfg)
+    b.fit(until=7)
+    b.save_checkpoint(tmp_path / "ck.pt")
+    c = Reconstructor(scene, cfg)
+    c.load_checkpoint(tmp_path / "ck.pt")
+    c.fit()
+    assert torch.equal(a.field.values, c.field.values) and torch.equal(a.field.colour, c.field.colour)
+    # Sparse (unique rows) gradient == dense autograd gradient of the same loss.
+    pts = (torch.rand(300, 3, generator=torch.Generator().manual_seed(1)) * (f.hi - f.lo) + f.lo).float()
+    f.clear_grads()
+    _, col = f.query(pts)
+    (col ** 2).sum().backward()
+    rows, g = f.take_grads(colour=True)
+    dense = torch.zeros_like(f.colour)
+    cidx, cw = f._corners(pts, colour=True)
+    ref = f.colour.detach().clone().requires_grad_(True)
+    (torch.sigmoid((ref[cidx] * cw[..., None]).sum(1)) ** 2).sum().backward()
+    dense[rows] = g
+    assert torch.allclose(dense, ref.grad, atol=1e-6)
+    # A coarse field resampled into a colour-upsampled one keeps its colours (trilinear = exact here).
+    from nerfpose.reconstruct.field import GridField
+    src = GridField(f.lo.numpy(), f.hi.numpy(), f.shape, f.sigma_ref_mm)
+    with torch.no_grad():
+        src.values[:, 1:] = f.centres().view(-1, 3) / 100
+    up = src.resampled(f.lo.numpy(), f.hi.numpy(), f.shape)
+    assert up.colour is None
+    up2 = src.resampled(f.lo.numpy(), f.hi.numpy(), f.shape, colour_upsample=2)
+    assert up2.colour is not None
+    with torch.no_grad():
+        _, c1 = src.query(pts)
+        _, c2 = up2.query(pts)
+    assert torch.allclose(c1, c2, atol=1e-4)

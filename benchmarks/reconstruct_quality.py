@@ -4,9 +4,10 @@ Per object: a synthetic capture (nerfpose.datasets.synth, 125 hemisphere frames 
 views); every 5th capture frame is held out, the other 100 train. Printed: the time-to-quality curve
 (held-out mask IoU, masked PSNR, chamfer over training wall time, evaluation time excluded) and the
 final table: held-out IoU / PSNR (held-out capture frames: same slowly moving light), IoU on the test
-views (other viewpoints and lighting), chamfer (mean of both one-sided mean distances, % of the GT
-diameter) after the one rigid alignment canonical -> GT model frame computed from the pseudo-GT and GT
-poses, the diameter error, the pseudo-GT pose errors under that alignment, wall time.
+views (other viewpoints and lighting), chamfer (mean of both one-sided mean distances from points
+sampled on one mesh to the other mesh's surface, % of the GT diameter; the point-to-point variant
+is printed beside it) after the one rigid alignment canonical -> GT model frame computed from the
+pseudo-GT and GT poses, the diameter error, the pseudo-GT pose errors under that alignment, wall time.
 Also: the centre ablation (initial object centre 20 mm off) and the frame-rule check (two captures of
 ``blob`` with different camera paths: the canonical frames mapped into the GT model frame must agree).
 
@@ -110,15 +111,27 @@ def heldout_metrics(rec, board_from_nerf: np.ndarray, scene, use_rgb: bool = Tru
     return {k: float(np.mean(v)) if v else float("nan") for k, v in out.items()}
 
 
-def chamfer_mm(v_a, f_a, v_b, f_b, n: int = 30000, seed: int = 0) -> float:
-    """Mean of the two one-sided mean surface distances (mm) between meshes a and b (same frame)."""
+def chamfer_mm(v_a, f_a, v_b, f_b, n: int = 30000, seed: int = 0, to_surface: bool = False) -> float:
+    """Mean of the two one-sided mean surface distances (mm) between meshes a and b (same frame).
+
+    Default: nearest of ``n`` samples of the other mesh, which has a floor: the GT against itself
+    scores about half the sample spacing, 0.5 * sqrt(area / n) (0.35-0.45 % of the diameter for the
+    synthetic objects at n = 30000). ``to_surface``: distance to the other mesh's triangles (no floor)."""
     import trimesh
     from scipy.spatial import cKDTree
 
     rs = np.random.RandomState(seed)
     pa = trimesh.sample.sample_surface(trimesh.Trimesh(v_a, f_a, process=False), n, seed=rs)[0]
     pb = trimesh.sample.sample_surface(trimesh.Trimesh(v_b, f_b, process=False), n, seed=rs)[0]
-    return 0.5 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
+    if not to_surface:
+        return 0.5 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
+    import open3d as o3d
+
+    def dist(p, v, f):
+        sc = o3d.t.geometry.RaycastingScene()
+        sc.add_triangles(o3d.core.Tensor(np.asarray(v, np.float32)), o3d.core.Tensor(np.asarray(f, np.uint32)))
+        return sc.compute_distance(o3d.core.Tensor(np.asarray(p, np.float32))).numpy().astype(np.float64)
+    return 0.5 * (dist(pa, v_b, f_b).mean() + dist(pb, v_a, f_a).mean())
 
 
 def _T(g) -> np.ndarray:
@@ -180,7 +193,7 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
                                          floor_z_mm=0.0 if rec.cfg.board_clip_mm is not None else None)
                 A = _gt_from_board(cap) @ m.board_from_obj
                 v = m.vertices @ A[:3, :3].T + A[:3, 3]
-                ch = chamfer_mm(v, m.faces, gt_mesh.vertices, gt_mesh.faces, n=10000) / gt_info.diameter * 100
+                ch = chamfer_mm(v, m.faces, gt_mesh.vertices, gt_mesh.faces, n=10000, to_surface=True) / gt_info.diameter * 100
             except RuntimeError:
                 ch = float("nan")
             state["eval_s"] += time.perf_counter() - te
@@ -213,6 +226,10 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
     A, rot_err, t_err = alignment(pseudo, gt)
     v = m.vertices @ A[:3, :3].T + A[:3, 3]
     ch = chamfer_mm(v, m.faces, gt_mesh.vertices, gt_mesh.faces)
+    ch_s = chamfer_mm(v, m.faces, gt_mesh.vertices, gt_mesh.faces, to_surface=True)
+    ch_gt = chamfer_mm(gt_mesh.vertices, gt_mesh.faces, gt_mesh.vertices, gt_mesh.faces)
+    log(f"  chamfer to the surface (no sample floor) {ch_s / gt_info.diameter * 100:.2f} % ({ch_s:.2f} mm); "
+        f"GT against itself (the floor of the sampled chamfer) {ch_gt / gt_info.diameter * 100:.2f} %")
     # The pose solver's mask renderer at 160x120 against the volumetric render.
     from nerfpose.reconstruct.mask_renderer import MaskRenderer
     from nerfpose.reconstruct.scene import scale_K
@@ -234,6 +251,7 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
     row = {"object": name, "iou_heldout": iou_h, "psnr_heldout": psnr_h, "iou_test": iou_t,
            "psnr_mean": hm["psnr_mean"], "psnr_interp": hm["psnr_interp"], "psnr_fit_inner": hm["psnr_fit_inner"],
            "chamfer_pct": ch / gt_info.diameter * 100, "chamfer_mm": ch,
+           "chamfer_surface_pct": ch_s / gt_info.diameter * 100, "chamfer_floor_pct": ch_gt / gt_info.diameter * 100,
            "diam_err_pct": (m.diameter - gt_info.diameter) / gt_info.diameter * 100,
            "pose_rot_deg": rot_err, "pose_t_pct": t_err / gt_info.diameter * 100,
            "fit_s": wall_fit, "total_s": res.timings["total_s"] - state["eval_s"], "curve": curve,
@@ -328,12 +346,16 @@ def run_lego(work: Path, iters: int) -> None:
 def fmt_row(r: dict) -> str:
     return (f"{r['object']:>10s} | {r['iou_heldout']:.4f} | {r['psnr_heldout']:5.2f} {r['psnr_interp']:5.2f} "
             f"{r['psnr_mean']:5.2f} {r['psnr_fit_inner']:5.2f} | {r['iou_test']:.4f} | "
-            f"{r['chamfer_pct']:5.2f} % ({r['chamfer_mm']:.2f} mm) | {r['diam_err_pct']:+5.2f} % | "
+            f"{r['chamfer_surface_pct']:5.2f} % {r['chamfer_pct']:5.2f} % | {r['diam_err_pct']:+5.2f} % | "
             f"{r['pose_rot_deg']:.3f} deg / {r['pose_t_pct']:.3f} % | {r['fit_s']:6.1f} s | {r['total_s']:6.1f} s")
 
 
-HEADER = ("    object | IoU held | PSNR fit interp mean inner | IoU test | chamfer (% diam) | diam err | "
+HEADER = ("    object | IoU held | PSNR fit interp mean inner | IoU test | chamfer surf pts (% diam) | diam err | "
           "pseudo-GT pose err | fit | total\n" + "-" * 132)
+CHAMFER_NOTE = ("chamfer (% of the GT diameter, mean of the two one-sided mean distances after the alignment "
+                "canonical -> GT frame): surf = from 30000 samples of each mesh to the other mesh's triangles "
+                "(the definition); pts = to the other mesh's 30000 samples (biased up by about half the sample "
+                "spacing: the GT against itself scores 0.3-0.45 % on these objects).")
 PSNR_NOTE = ("PSNR (dB, held-out capture frames, object mask; object over the surroundings inpainted from outside "
              "the mask): fit = test-time fit of the view's 7 appearance "
              "numbers (field frozen, NeRF-W style) on half of the mask's pixels (checkerboard), scored on the "
@@ -408,6 +430,7 @@ def main(argv=None) -> int:
     print(f"\nfinal table ({args.threads} CPU threads; the machine is shared, load average {os.getloadavg()}, "
           "timings vary)")
     print(PSNR_NOTE)
+    print(CHAMFER_NOTE)
     print(HEADER)
     for r in rows:
         print(fmt_row(r))

@@ -56,21 +56,89 @@ class Model:
         return m
 
 
-def solid_grid(field: GridField, level_alpha: float = 0.25, sd: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def solid_grid(field: GridField, level_alpha: float = 0.25, sd: np.ndarray | None = None,
+               close_vox: int = 0, views: MaskViews | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Optical depth per voxel (nz, ny, nx) and the cleaned solid: voxels above ``level_alpha`` alpha,
-    largest connected component only, holes filled (``sd``: the optical depths, when already read)."""
+    largest connected component only, closed by a ball of ``close_vox`` voxels (see
+    :func:`close_crevices`; with ``views``, only voxels inside every view's mask are filled), holes
+    filled (``sd``: the optical depths, when already read)."""
     from scipy import ndimage
 
     if sd is None:
         sd = (field.sigma_grid() * field.voxel_mm).cpu().numpy().astype(np.float64)
     level = -np.log1p(-level_alpha)
-    solid = sd > level
+    solid = _largest_component(sd > level)
+    if close_vox > 0 and solid.any():
+        lo = field.lo.cpu().numpy().astype(np.float64)
+        solid = close_crevices(solid, close_vox, lo, field.voxel_mm, views)
+    solid = ndimage.binary_fill_holes(solid)
+    return sd, solid
+
+
+def _largest_component(solid: np.ndarray) -> np.ndarray:
+    from scipy import ndimage
+
     lab, n = ndimage.label(solid)
     if n > 1:
         sizes = ndimage.sum(solid, lab, index=np.arange(1, n + 1))
         solid = lab == (1 + int(np.argmax(sizes)))
-    solid = ndimage.binary_fill_holes(solid)
-    return sd, solid
+    return solid
+
+
+def _ball(r: int) -> np.ndarray:
+    g = np.mgrid[-r:r + 1, -r:r + 1, -r:r + 1]
+    return (g ** 2).sum(0) <= r * r
+
+
+def inside_masks(pts: np.ndarray, views: MaskViews) -> np.ndarray:
+    """Bool (P,): the points (P, 3) NeRF mm project inside the mask (bilinear > 0.5) of every view
+    (points outside a view's image or behind it count as inside for that view: no evidence)."""
+    N, H, W = views.masks.shape
+    out = np.ones(len(pts), bool)
+    for i in range(N):
+        pc = pts @ views.cam_from_nerf[i, :3, :3].T + views.cam_from_nerf[i, :3, 3]
+        uvw = pc @ views.K[i].T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]
+        ok = (pc[:, 2] > 0) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+        if not ok.any():
+            continue
+        u, v = u[ok], v[ok]
+        u0, v0 = np.minimum(u.astype(np.int64), W - 2), np.minimum(v.astype(np.int64), H - 2)
+        fu, fv = u - u0, v - v0
+        m = views.masks[i].astype(np.float32)
+        val = (m[v0, u0] * (1 - fu) + m[v0, u0 + 1] * fu) * (1 - fv) + (m[v0 + 1, u0] * (1 - fu) + m[v0 + 1, u0 + 1] * fu) * fv
+        sel = np.flatnonzero(ok)
+        out[sel[val <= 0.5]] = False
+    return out
+
+
+def close_crevices(solid: np.ndarray, radius_vox: int, lo: np.ndarray, vox: float,
+                   views: MaskViews | None = None) -> np.ndarray:
+    """The solid (nz, ny, nx) bool with its crevices filled: a morphological closing by a ball of
+    ``radius_vox`` voxels, keeping only the added voxels inside every view's mask (with ``views``).
+
+    Slits and dents narrower than about ``2 * radius_vox`` voxels that reach into the solid from its
+    surface are not resolved by the masks (they never reach a silhouette) nor, at a voxel or two, by the
+    colour, but the fit leaves some (on the synthetic can: low-density slits 1-2 voxels wide, 3-5 mm
+    deep in its wall, 6 % of the mesh's area at the calibrated level), and marching cubes puts surface
+    deep inside them. ``lo``: the grid's first voxel centre (x, y, z) mm; ``vox``: voxel size mm."""
+    from scipy import ndimage
+
+    r = int(radius_vox)
+    if r <= 0 or not solid.any():
+        return solid
+    nz = np.nonzero(solid.any((1, 2)))[0], np.nonzero(solid.any((0, 2)))[0], np.nonzero(solid.any((0, 1)))[0]
+    box = tuple(slice(a[0], a[-1] + 1) for a in nz)  # the closing adds nothing outside the solid's box
+    p = np.pad(solid[box], r + 1)
+    add = np.zeros_like(solid)
+    add[box] = ndimage.binary_closing(p, structure=_ball(r))[r + 1:-r - 1, r + 1:-r - 1, r + 1:-r - 1]
+    add &= ~solid
+    if views is not None and add.any():
+        zyx = np.argwhere(add)
+        keep = inside_masks(np.asarray(lo, np.float64) + zyx[:, ::-1] * vox, views)
+        add[tuple(zyx[~keep].T)] = False
+    return solid | add
 
 
 def diameter_mm(vertices: np.ndarray) -> float:
@@ -100,6 +168,9 @@ def _marching_cubes(sd: np.ndarray, solid: np.ndarray, level: float, lo: np.ndar
     return v_nerf, np.ascontiguousarray(faces)
 
 
+#: Default radius (voxels) of the closing that fills crevices (:func:`close_crevices`).
+CLOSE_VOX = 2
+
 #: Candidate surface levels (alpha over one voxel) searched by :func:`calibrate_level`.
 LEVEL_CANDIDATES = (0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6)
 
@@ -113,59 +184,125 @@ class MaskViews:
     masks: np.ndarray
 
 
+def contour_weights(cells: list[np.ndarray]) -> np.ndarray:
+    """Weights of contour pixels from the surface cells generating them.
+
+    Args:
+        cells: per view, (P_i, 3) int cell indices of the surface point behind each contour pixel.
+    Returns:
+        (sum P_i,) ``1 / n`` per pixel (views concatenated), ``n`` the number of views whose contour has
+        a pixel in the same cell.
+    """
+    allc = np.concatenate([np.asarray(c, np.int64).reshape(-1, 3) for c in cells])
+    if not len(allc):
+        return np.zeros(0)
+    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(cells)])
+    _, cell_id = np.unique(allc, axis=0, return_inverse=True)
+    cell_id = cell_id.ravel()
+    n = len(cells)
+    n_views = np.bincount(np.unique(cell_id * n + owner) // n)
+    return 1.0 / n_views[cell_id]
+
+
 @torch.no_grad()
-def calibrate_level(field: GridField, views: MaskViews, candidates=LEVEL_CANDIDATES) -> tuple[float, dict]:
+def calibrate_level(field: GridField, views: MaskViews, candidates=LEVEL_CANDIDATES, close_vox: int = 0,
+                    cell_vox: float = 4.0) -> tuple[float, dict]:
     """The surface level (alpha over one voxel) whose mesh silhouettes match the masks best.
 
     The density's level set is only defined up to the choice of level, and the level where a
-    volume-rendered silhouette sits (opacity 0.5 along the ray) moves with the voxel size and the
-    sharpness of the density; the masks pin it. For each candidate the mesh is extracted and ray-cast
-    into the views; the error is the number of pixels where mesh and mask disagree over the mask
-    pixels. The best candidate is refined by a parabola through it and its neighbours (in log level).
+    volume-rendered silhouette sits (opacity 0.5 along the ray) moves with the voxel size, the
+    sharpness of the density and the ray geometry: a ray grazing a smooth curved wall crosses a long
+    chord of its soft outer shell, one passing a sharp edge (a box, a can's rim) a short one, so one
+    level cannot match every part of the silhouettes. The masks pin it. For each candidate the mesh is
+    extracted and ray-cast into the views; the error is the number of pixels where mesh and mask
+    disagree, each weighted by ``1 / n`` with ``n`` the number of views whose mask contour the same
+    surface cell (``cell_vox`` voxels, found on the mesh of the best unweighted candidate, at the
+    contour pixel nearest the disagreement) generates. Unweighted, a rim or edge that is on the
+    contour of every view outvotes smooth walls, each of whose points is on the contour of only a few
+    views though they make up most of the surface; weighted, each piece of surface counts once. The
+    best candidate is refined by a parabola through it and its neighbours (in log level).
 
     Returns:
-        (level_alpha, {"candidates": [...], "errors": [...]}).
+        (level_alpha, {"candidates": [...], "errors": [...] (weighted, per unit of contour weight),
+        "xor": [...] (unweighted disagreeing pixels / mask pixels)}).
     """
+    from scipy import ndimage
+
     from nerfpose.render import MeshRenderer
 
     sd_all = (field.sigma_grid() * field.voxel_mm).cpu().numpy().astype(np.float64)
     lo = field.lo.cpu().numpy().astype(np.float64)
     vox = field.voxel_mm
     N, H, W = views.masks.shape
-    errs = []
-    for la in candidates:
-        sd, solid = solid_grid(field, la, sd_all)
+    n_c = len(candidates)
+    meshes: list[MeshRenderer | None] = []
+    bad = np.zeros((n_c, N, H, W), bool)  # mesh silhouette XOR mask
+    for k, la in enumerate(candidates):
+        sd, solid = solid_grid(field, la, sd_all, close_vox, views)
         if not solid.any():
-            errs.append(np.inf)
+            meshes.append(None)
             continue
-        v, f = _marching_cubes(sd, solid, -np.log1p(-la), lo, vox)
-        r = MeshRenderer(v, f)
-        bad = tot = 0
+        r = MeshRenderer(*_marching_cubes(sd, solid, -np.log1p(-la), lo, vox))
+        meshes.append(r)
         for i in range(N):
             m = r.render(views.K[i], views.cam_from_nerf[i], W, H, roi="auto", outputs=("mask",)).full("mask", False)
-            bad += int((m ^ views.masks[i]).sum())
-            tot += int(views.masks[i].sum())
-        errs.append(bad / max(tot, 1))
-    errs = np.array(errs)
+            bad[k, i] = m ^ views.masks[i]
+    xor = np.where([m is not None for m in meshes], bad.sum((1, 2, 3)) / max(int(views.masks.sum()), 1), np.inf)
+    k0 = int(np.argmin(xor))
+    errs = xor
+    if np.isfinite(xor[k0]):
+        # Weights of the mask contour pixels from the surface cells that generate them.
+        contours, cells = [], []
+        for i in range(N):
+            m = views.masks[i]
+            c = m & ~ndimage.binary_erosion(m)
+            out = meshes[k0].render(views.K[i], views.cam_from_nerf[i], W, H, roi="auto", outputs=("mask", "xyz_obj"))
+            hit, xyz = out.full("mask", False), out.full("xyz_obj", 0.0)
+            vv, uu = np.nonzero(c)
+            if hit.any() and len(vv):
+                _, (iy, ix) = ndimage.distance_transform_edt(~hit, return_indices=True)
+                g = xyz[iy[vv, uu], ix[vv, uu]]
+            else:
+                g = np.zeros((len(vv), 3))
+            contours.append((c, vv, uu))
+            cells.append(np.floor((g - lo) / (cell_vox * vox)).astype(np.int64))
+        if sum(len(c) for c in cells):
+            w_pix = contour_weights(cells)
+            werr, wtot, s = np.zeros(n_c), 0.0, 0
+            for i, (c, vv, uu) in enumerate(contours):
+                w_i = w_pix[s:s + len(vv)]
+                s += len(vv)
+                if not len(vv):
+                    continue
+                w_img = np.zeros((H, W))
+                w_img[vv, uu] = w_i
+                _, (iy, ix) = ndimage.distance_transform_edt(~c, return_indices=True)
+                w_near = w_img[iy, ix]
+                wtot += float(w_i.sum())
+                werr += (bad[:, i] * w_near[None]).sum((1, 2))
+            errs = np.where(np.isfinite(xor), werr / max(wtot, 1e-12), np.inf)
     k = int(np.argmin(errs))
     best = float(candidates[k])
-    if 0 < k < len(candidates) - 1 and np.isfinite(errs[k - 1:k + 2]).all():
+    if 0 < k < n_c - 1 and np.isfinite(errs[k - 1:k + 2]).all():
         x = np.log(np.asarray(candidates[k - 1:k + 2], np.float64))
         y = errs[k - 1:k + 2]
         A = np.stack([x ** 2, x, np.ones(3)], 1)
         c2, c1, _ = np.linalg.solve(A, y)
         if c2 > 0:
             best = float(np.exp(np.clip(-c1 / (2 * c2), x[0], x[2])))
-    return best, {"candidates": [float(c) for c in candidates], "errors": [float(e) for e in errs]}
+    return best, {"candidates": [float(c) for c in candidates], "errors": [float(e) for e in errs],
+                  "xor": [float(e) for e in xor]}
 
 
 @torch.no_grad()
 def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: float | None = 0.25,
                   shading: Shading | None = None, views: MaskViews | None = None,
-                  floor_z_mm: float | None = None) -> Model:
+                  floor_z_mm: float | None = None, close_vox: int = CLOSE_VOX) -> Model:
     """Marching cubes on the cleaned density (mm), vertex colours from the colour grid, canonical frame.
 
     With ``views`` the surface level is :func:`calibrate_level`'s (``level_alpha`` is then ignored).
+    ``close_vox``: crevices narrower than about twice this many voxels are filled (:func:`close_crevices`;
+    with ``views`` only where every mask agrees; 0: none).
     With ``shading`` (one appearance set, e.g. the training views' mean) the colour grid is albedo and
     the vertex colours are that albedo lit by it (sRGB); without, the grid's colours as they are.
     ``floor_z_mm``: the object rests on the board plane at this board z (0: the plane; board z points
@@ -174,8 +311,8 @@ def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: fl
     below the plane are moved onto it."""
     level_info = {}
     if views is not None:
-        level_alpha, level_info = calibrate_level(field, views)
-    sd, solid = solid_grid(field, level_alpha)
+        level_alpha, level_info = calibrate_level(field, views, close_vox=close_vox)
+    sd, solid = solid_grid(field, level_alpha, close_vox=close_vox, views=views)
     if not solid.any():
         raise RuntimeError("the reconstruction is empty (no voxel above the surface level)")
     vox = field.voxel_mm

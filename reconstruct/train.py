@@ -69,6 +69,13 @@ class ReconstructConfig:
     """Adam learning rate of P0's rotation (rad); the rotation is a gauge (unobservable)."""
     grid: tuple[int, ...] = (40, 80, 128)
     """Voxels along the box's longest side, per coarse-to-fine stage."""
+    density_scale: float = 1.0
+    """Density unit: ``sigma = softplus(raw) * density_scale / v0`` (1/mm, ``v0`` the first stage's voxel).
+    Larger values let the optimiser reach sharp surfaces in fewer steps: a soft surface spreads each
+    pixel's colour over a depth range, which at oblique views blurs the texture across views."""
+    sharpen_last: float = 1.0
+    """At the start of the last coarse-to-fine stage the density unit is divided by this (the density
+    itself is unchanged there): like ``density_scale``, but only once the shape has settled."""
     colour_upsample: int = 1
     """The colour grid's voxels are this many times smaller than the density grid's (1: one grid of
     4 channels). A texture can be finer than the geometry needs: 2 lets the colour hold detail at
@@ -121,7 +128,7 @@ class ReconstructConfig:
     points into the table). None: no clip (objects not resting on the world plane)."""
     centre_offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Added to the initial object centre (world mm): the centre ablation."""
-    surface_views: int = 12
+    surface_views: int = 36
     """Views (evenly spaced) whose masks calibrate the mesh's surface level (0: fixed alpha 0.25)."""
     seed: int = 0
     warn_outside_frac: float = 0.002
@@ -213,7 +220,7 @@ class Reconstructor:
         corners = np.array([[x, y, z] for x in (lo_n[0], hi_n[0]) for y in (lo_n[1], hi_n[1]) for z in (lo_n[2], hi_n[2])])
         self.s = float(np.linalg.norm(corners, axis=1).max() * 1.05)
         lo_g, hi_g, shape = grid_shape(lo_n, hi_n, cfg.grid[0])
-        self.field = GridField(lo_g, hi_g, shape, sigma_ref_mm=float((hi_g - lo_g).max() / (cfg.grid[0] - 1)),
+        self.field = GridField(lo_g, hi_g, shape, sigma_ref_mm=float((hi_g - lo_g).max() / (cfg.grid[0] - 1)) / cfg.density_scale,
                                colour_upsample=cfg.colour_upsample).to(self.device)
         self._init_from_hull(hull, hlo - centre_w, hhi - centre_w)
         # Per-frame appearance (lights from above: up = -z of the board = of the initial NeRF frame).
@@ -254,7 +261,9 @@ class Reconstructor:
         v = F.grid_sample(h, g.view(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros", align_corners=True)
         v = v.view(f.shape)
         with torch.no_grad():
-            f.values[:, 0] = torch.where(v.reshape(-1) > 0.5, torch.tensor(3.0), torch.tensor(-6.0))
+            # outside: the same small density (softplus(-6) / v0) whatever density_scale
+            out = math.log(math.expm1(math.log1p(math.exp(-6.0)) / self.cfg.density_scale))
+            f.values[:, 0] = torch.where(v.reshape(-1) > 0.5, torch.tensor(3.0), torch.tensor(out))
             f.values[:, 1:] = 0.0
         f.update_occupancy(dilate=1)
 
@@ -318,6 +327,15 @@ class Reconstructor:
             bg = np.stack([background_estimate(sc.rgb[i], sc.mask[i]) for i in range(len(sc.im_ids))])
             self.pool_bg = torch.as_tensor(bg[fr, vs, us], device=dev)
 
+    @torch.no_grad()
+    def _rescale_density(self, k: float) -> None:
+        """Divide the density unit by ``k`` keeping the density itself (``softplus(raw') * k =
+        softplus(raw)``): further steps can then reach ``k`` times sharper surfaces."""
+        f = self.field
+        sp = F.softplus(f.values[:, 0]) / k
+        f.values[:, 0] = torch.where(sp > 20, sp, torch.log(torch.expm1(sp.clamp_min(1e-30))))
+        f.sigma_ref_mm /= k
+
     def _make_optimisers(self) -> None:
         self.opt = LazyAdam(self.field.values, lr=self.cfg.lr)
         self.opt_c = LazyAdam(self.field.colour, lr=self.cfg.lr) if self.field.colour is not None else None
@@ -350,6 +368,8 @@ class Reconstructor:
             hi[2] = min(hi[2], z_board) if z_board > lo[2] else hi[2]
         lo_g, hi_g, shape = grid_shape(lo, hi, n)
         self.field = f.resampled(lo_g, hi_g, shape)
+        if self.stage == len(self.cfg.grid) - 1 and self.cfg.sharpen_last != 1.0:
+            self._rescale_density(self.cfg.sharpen_last)
         if self.appearance is not None:
             self.field.update_normals()
         self._make_optimisers()

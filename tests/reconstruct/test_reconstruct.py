@@ -164,10 +164,11 @@ def test_frame_sign_from_volume_when_footprint_is_symmetric():
 
 def test_surface_level_calibrated_on_masks(tiny):
     rec = tiny["rec"]
-    level, info = export.calibrate_level(rec.field, rec.mask_views(6))
+    level, info = export.calibrate_level(rec.field, rec.mask_views(6), close_vox=export.CLOSE_VOX)
     errs = np.array(info["errors"])
     assert min(info["candidates"]) <= level <= max(info["candidates"])
-    assert errs.min() < 0.1  # silhouettes within ~a pixel of the masks
+    assert min(info["xor"]) < 0.1  # silhouettes within ~a pixel of the masks
+    assert errs.min() < 1.0  # under one disagreeing pixel per (weighted) contour pixel
     # The chosen level's neighbourhood is the minimum of the search.
     k = int(np.argmin(np.abs(np.log(info["candidates"]) - np.log(level))))
     assert errs[k] <= np.sort(errs)[1] + 1e-9
@@ -439,3 +440,17 @@ def test_fine_colour_grid_resume_and_sparse_update(tmp_path):
         _, c1 = src.query(pts)
         _, c2 = up2.query(pts)
     assert torch.allclose(c1, c2, atol=1e-4)
+
+
+def test_density_scale_sharpens_the_unit_not_the_empty_space(tmp_path):
+    torch.set_num_threads(1)
+    make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
+    scene = load_scene(tmp_path / "s")
+    base = dict(iters=4, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24)
+    a = Reconstructor(scene, ReconstructConfig(**base))
+    b = Reconstructor(scene, ReconstructConfig(**base, density_scale=8.0))
+    assert b.field.sigma_ref_mm == pytest.approx(a.field.sigma_ref_mm / 8)
+    sa, sb = a.field.sigma_grid(), b.field.sigma_grid()
+    inside = sa > 1.0 / a.field.sigma_ref_mm  # hull voxels (raw 3)
+    assert torch.allclose(sb[inside], 8 * sa[inside])  # the hull's inside is 8x denser
+    assert torch.allclose(sb[~inside], sa[~inside], rtol=1e-3)  # empty space keeps its small density

@@ -454,3 +454,22 @@ def test_density_scale_sharpens_the_unit_not_the_empty_space(tmp_path):
     inside = sa > 1.0 / a.field.sigma_ref_mm  # hull voxels (raw 3)
     assert torch.allclose(sb[inside], 8 * sa[inside])  # the hull's inside is 8x denser
     assert torch.allclose(sb[~inside], sa[~inside], rtol=1e-3)  # empty space keeps its small density
+
+
+def test_sharpen_last_keeps_the_density_at_the_switch(tmp_path):
+    torch.set_num_threads(1)
+    make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
+    scene = load_scene(tmp_path / "s")
+    cfg = ReconstructConfig(iters=10, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
+                            sharpen_last=8.0)
+    rec = Reconstructor(scene, cfg)
+    rec.fit(until=5)
+    ref = rec.field.sigma_ref_mm
+    before = rec.field.sigma_grid().clone()
+    rec._rescale_density(8.0)
+    assert rec.field.sigma_ref_mm == pytest.approx(ref / 8)
+    assert torch.allclose(rec.field.sigma_grid(), before, rtol=1e-4, atol=1e-7)
+    rec2 = Reconstructor(scene, cfg)
+    s0 = rec2.field.sigma_ref_mm
+    rec2.fit()  # the last stage starts at step 5: its density unit is 8x smaller
+    assert rec2.stage == 1 and rec2.field.sigma_ref_mm == pytest.approx(s0 / 8)

@@ -318,9 +318,10 @@ def run_lego(work: Path, iters: int) -> None:
     train_ids = [i for i in ids if i not in held_ids]
     # Renders under constant lighting: no per-frame appearance (the colour grid is the pixel colour).
     # 16 views of a concave, frame-filling object: colour must shape the geometry (rgb_geometry_grad 1),
-    # a finer last grid (1 voxel per 0.7 px), and a total-variation prior for the unseen directions.
+    # a finer last grid (1 voxel per 0.7 px), a total-variation prior for the unseen directions, and a
+    # 16x density unit (sharp surfaces: 3000 steps 24.98 -> 25.85 dB).
     cfg = ReconstructConfig(iters=iters, board_clip_mm=None, appearance="none", rgb_geometry_grad=1.0,
-                            grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4)
+                            grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4, density_scale=16.0)
     res = reconstruct(scene_dir, out=work / "lego_rec", cfg=cfg, im_ids=train_ids, overwrite=True, nocs=False,
                       previews=0, max_size=None)
     rec = res.rec

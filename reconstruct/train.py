@@ -73,9 +73,12 @@ class ReconstructConfig:
     """Density unit: ``sigma = softplus(raw) * density_scale / v0`` (1/mm, ``v0`` the first stage's voxel).
     Larger values let the optimiser reach sharp surfaces in fewer steps: a soft surface spreads each
     pixel's colour over a depth range, which at oblique views blurs the texture across views."""
-    sharpen_last: float = 1.0
+    sharpen_last: float = 16.0
     """At the start of the last coarse-to-fine stage the density unit is divided by this (the density
-    itself is unchanged there): like ``density_scale``, but only once the shape has settled."""
+    itself is unchanged there): like ``density_scale``, but only once the shape has settled. On the
+    synthetic captures (1000 steps) 16 against 1: held-out PSNR +0.45 (blob), +0.65 (box), +0.49
+    (cylinder), +0.15 (mug), +0.28 dB (fuze), dark unchanged, IoU within 0.001 (``density_scale`` 16
+    instead gave blob +1.5 dB but box -2.4 dB: sharp from the start, the hull's excess carves slowly)."""
     colour_upsample: int = 1
     """The colour grid's voxels are this many times smaller than the density grid's (1: one grid of
     4 channels). A texture can be finer than the geometry needs: 2 lets the colour hold detail at

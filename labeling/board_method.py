@@ -12,7 +12,11 @@ is classified (:func:`classify_pixels`) as
 * ``DIFFERENT``: neither: the object (or anything else above the board);
 * ``AMBIGUOUS``: explained only as a shadow on uniform print at the frame's shadow level, which a dark
   surface over a black square also is; decided by the plane prediction from other views, where a
-  first hull does not hide the plane in them (a shadow lies on the plane, the object does not).
+  first hull does not hide the plane in them (a shadow lies on the plane, the object does not). What
+  that does not refute stays weak evidence of board: it carves only where many views agree.
+
+The pixels along a shadow's outline (partly shadowed board, :func:`shadow_edge`) are board too: left
+DIFFERENT, they form thin lines around the shadow, to which the closing below would bridge the object.
 
 A voxel of the volume above the board survives only if it projects onto a non-``BOARD`` pixel in
 nearly all the views where it is in the image (tolerant visual-hull carving, :mod:`.hull`); each
@@ -37,7 +41,7 @@ import numpy as np
 
 from nerfpose.capture.board import BoardSpec, board_image
 from nerfpose.errors import InputError
-from nerfpose.labeling.hull import HullGrid, HullProjector, mask_iou, visual_hull
+from nerfpose.labeling.hull import HullGrid, HullProjector, carve, intersect_hulls, mask_iou, visual_hull
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +60,10 @@ class BoardConfig:
         diff_sigma: noise sigmas (estimated per frame) for the same test.
         shadow_range: darkening factors (sRGB) accepted as the board in shadow.
         shadow_window: side (px) of the window in which a shadow must reproduce the board pattern.
+        chroma_rel: a lit-board match is refused where the residual's hue departs from neutral by
+            more than this fraction of the contrast, over a window (see :func:`tinted`; 0: off).
+        shadow_edges: also explain as board the pixels along a shadow's outline, between the lit
+            board and the shadow (see :func:`shadow_edge`).
         max_height_mm: height of the carving volume above the board (None: the board's longer side).
         footprint_margin_mm: how far beyond the board's outline (incl. its white margin) the object may reach.
         tolerance: fraction of the views seeing a voxel that may call it board without carving it.
@@ -79,12 +87,19 @@ class BoardConfig:
         table_reach_mm: how far beyond the sheet the table is modelled (None: twice the volume height).
         trim_band_px: the back-projected hull loses only the board pixels within this distance (px at
             640 px width, scaled) of its outline (see :func:`trim_to_board`; None: every board pixel
-            that reaches the outline). Ambiguous pixels (see :func:`classify_pixels`) are trimmed
-            only where the plane prediction from other views confirmed them.
+            that reaches the outline). Ambiguous pixels (see :func:`classify_pixels`) that the plane
+            prediction did not refute are trimmed as board.
         resolve_ambiguous: with ``table``, decide the AMBIGUOUS pixels by the plane prediction from
             other views (nearest in the sequence, at least 25 degrees away), where a first hull does
-            not hide the plane in them, and carve again: confirmed: BOARD; refuted: UNKNOWN (no vote);
-            not predicted: BOARD for carving. Off (or without ``table``): AMBIGUOUS counts as BOARD.
+            not hide the plane in them, and carve again: refuted: UNKNOWN (no vote); confirmed or not
+            predicted: weak board (see ``weak_tolerance``). Off (or without ``table``): AMBIGUOUS
+            counts as BOARD.
+        weak_tolerance: with ``resolve_ambiguous``, the AMBIGUOUS pixels that the plane prediction
+            did not refute are weak evidence of board: the hull is the intersection of one carved
+            with them as no vote (and left out of the closing) at ``tolerance``, and one carved with
+            them as board at this (larger) tolerance, so they carve a voxel only when more than this
+            fraction of the views seeing it agree (a shadow next to the object is in shadow in many
+            views; a dark surface over its own shadow looks so in a few). None: they count as board.
         refine_off_model: decide by colour (GrabCut, :func:`refine_off_model`) the mask pixels over what
             is not modelled (UNKNOWN: walls, far table), where the hull cannot be carved.
         off_model_band_px: the background band (px at 640 px width, scaled) around the mask for that.
@@ -96,6 +111,8 @@ class BoardConfig:
     diff_sigma: float = 4.0
     shadow_range: tuple[float, float] = (0.30, 0.93)
     shadow_window: int = 5
+    shadow_edges: bool = True
+    chroma_rel: float = 0.03
     max_height_mm: float | None = None
     footprint_margin_mm: float = 0.0
     tolerance: float = 0.08
@@ -108,6 +125,7 @@ class BoardConfig:
     min_component_px: int = 20
     open_px: int = 5
     close_px: int = 21
+    weak_tolerance: float | None = 0.25
     table: bool = True
     table_thr: float = 16.0
     table_partners: int = 6
@@ -236,6 +254,71 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
 # Pixel classes
 
 
+def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma: np.ndarray,
+           cfg: BoardConfig, lit: np.ndarray | None = None) -> np.ndarray:
+    """Pixels (H, W) bool whose colour departs from the lit board's in hue, consistently over a
+    ``cfg.shadow_window`` window: the print is neutral, so the residual to the prediction of a lit
+    board pixel is about the same in every channel (exposure and shading errors are common to them),
+    while a coloured surface that is close to the print in every channel (dark green on black) is
+    off in one channel more than in the others.
+
+    Args:
+        img: (H, W, 3) float32 frame; lo, hi: (H, W, 3) the prediction's one-pixel envelope; A: (H, W, 3)
+            the photometric gain; sigma: (3,) noise sigmas (grey levels).
+        lit: (H, W) bool, the pixels that match the lit board in every channel: only they enter the
+            window means (the object's own colours next to the board would tint it).
+    Returns:
+        where the window's mean residual, less its channel mean, exceeds ``cfg.chroma_rel`` of the
+        black-to-white contrast (or two noise sigmas) in some channel.
+    """
+    import cv2
+
+    d = img - np.clip(img, lo, hi)  # signed residual beyond the envelope
+    d = d - d.mean(-1, keepdims=True)
+    ksz = (cfg.shadow_window, cfg.shadow_window)
+    if lit is None:
+        dm = cv2.blur(d, ksz)
+    else:
+        w = lit.astype(np.float32)
+        dm = cv2.blur(d * w[..., None], ksz) / np.maximum(cv2.blur(w, ksz), 1e-3)[..., None]
+    thr = np.maximum(cfg.chroma_rel * A, 2.0 * np.asarray(sigma, np.float32)[None, None, :])
+    return np.any(np.abs(dm) > thr, axis=-1)
+
+
+def shadow_edge(img: np.ndarray, pred: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray,
+                sig: np.ndarray, lit: np.ndarray, shadowed: np.ndarray, cfg: BoardConfig,
+                s_exp: np.ndarray | None = None) -> np.ndarray:
+    """The board at a shadow's outline (H, W) bool: pixels between the lit board and its shadow.
+
+    The windowed shadow test of :func:`classify_pixels` fails within half a window of a shadow's
+    outline (the window mixes lit and shadowed board, so its darkening factor fits neither), which
+    leaves a thin line of DIFFERENT pixels around every shadow; the hull's closing then bridges the
+    object to that line and fills the board between them (a skirt over the shadow). Such a pixel is
+    the board darkened by a factor of its own, the same in every channel, between the shadow's and 1
+    (partly shadowed), and it lies within half a window of both the lit board and the shadow.
+
+    Args:
+        img: (H, W, 3) float32 frame; pred, lo, hi: (H, W, 3) the lit board's prediction and its
+            one-pixel envelope; A: (H, W, 3) the photometric gain; sig: (1, 1, 3) noise sigmas.
+        lit, shadowed: (H, W) bool pixels already explained as lit board and as board in shadow.
+        s_exp: (H, W) the frame's shadow darkening factor (None: the lower end of ``shadow_range``).
+    """
+    import cv2
+
+    num = (img * pred).sum(-1)
+    s_px = num / np.maximum((pred * pred).sum(-1), 1e-6)
+    sp = s_px[..., None]
+    e = np.maximum(np.maximum(img - sp * hi, sp * lo - img), 0.0)
+    ok = np.all(e <= cfg.diff_rel * 0.8 * sp * A + 3.0 * sig, axis=-1)
+    floor = cfg.shadow_range[0] if s_exp is None else 0.9 * s_exp
+    ok &= (s_px >= floor) & (s_px <= 1.0 + cfg.diff_rel) & ~lit & ~shadowed
+    r = cfg.shadow_window // 2 + 1
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    near_lit = cv2.dilate(lit.astype(np.uint8), k) > 0
+    near_sh = cv2.dilate(shadowed.astype(np.uint8), k) > 0
+    return ok & near_lit & near_sh
+
+
 def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: BoardConfig,
                     seed: int = 0) -> tuple[np.ndarray, dict]:
     """Classes (H, W) uint8 of one frame, and numbers for the report.
@@ -267,6 +350,8 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     res = np.maximum(np.maximum(img - hi, lo - img), 0.0)
     thr = np.maximum(cfg.diff_rel * A, cfg.diff_sigma * ph.sigma[None, None, :].astype(np.float32))
     lit = inner & np.all(res <= thr, axis=-1)
+    if cfg.chroma_rel > 0:
+        lit &= ~tinted(img, lo, hi, A, ph.sigma, cfg, lit)
 
     # the board in shadow: obs = s * prediction over a small window, the same s in every channel
     pred = A * refl[..., None] + C
@@ -310,8 +395,17 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
         ambiguous = (weak | dark_on_black) & level_ok
     else:
         ambiguous = np.zeros_like(strong)
+    pen = np.zeros_like(lit)
+    if cfg.shadow_edges:
+        pen = shadow_edge(img, pred, lo, hi, A, sig, lit, shadow | ambiguous, cfg,
+                          None if s_level is None else s_level / A.mean(-1)) & inner
+    if pen.any():
+        # next to an ambiguous shadow only, the edge is as ambiguous as the shadow
+        r = cfg.shadow_window // 2 + 1
+        kr = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        ambiguous = ambiguous | (pen & ~(cv2.dilate(shadow.astype(np.uint8), kr) > 0))
     cls[inner] = DIFFERENT
-    board = lit | shadow | ambiguous
+    board = lit | shadow | ambiguous | pen
     if cfg.open_px > 1:
         # the board is a large connected surface: specks that match it (object texture that happens
         # to look like the print) are not board
@@ -479,10 +573,23 @@ def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
 
 
 def _carve_board(classes: dict, sheets: dict, carve_ids: list[int], Ks: dict, cam_from_board: dict,
-                 spec: BoardSpec, cfg: BoardConfig, px_scale: float) -> HullGrid:
-    """The tolerant visual hull of the non-board regions of ``carve_ids`` (UNKNOWN pixels: no vote)."""
+                 spec: BoardSpec, cfg: BoardConfig, px_scale: float, no_close: dict | None = None,
+                 tolerance: float | None = None, grid: HullGrid | None = None) -> HullGrid:
+    """The tolerant visual hull of the non-board regions of ``carve_ids`` (UNKNOWN pixels: no vote).
+
+    ``no_close``: per frame, (H, W) bool pixels (UNKNOWN: no vote) left out of the closing of the
+    candidate region, so that the closing does not bridge the object to them. ``tolerance``: instead
+    of ``cfg.tolerance``. ``grid``: carve on that hull's voxel grid (one pass, every part kept).
+    """
     close_px = int(round(cfg.close_px * px_scale)) | 1 if cfg.close_px > 1 else 0
-    masks = np.stack([_close(classes[im] != BOARD, close_px) for im in carve_ids])
+
+    def cand(im):
+        c = classes[im] != BOARD
+        if no_close is not None and no_close.get(im) is not None:
+            return _close(c & ~no_close[im], close_px) | c
+        return _close(c, close_px)
+
+    masks = np.stack([cand(im) for im in carve_ids])
     valid = np.stack([sheets[im] & (classes[im] != UNKNOWN) for im in carve_ids])
     KK = np.stack([Ks[im] for im in carve_ids])
     TT = np.stack([cam_from_board[im] for im in carve_ids])
@@ -491,8 +598,14 @@ def _carve_board(classes: dict, sheets: dict, carve_ids: list[int], Ks: dict, ca
     hmax = cfg.max_height_mm if cfg.max_height_mm is not None else float(max(spec.size_mm))
     lo = np.array([x0 - mg, y0 - mg, -hmax])
     hi = np.array([x1 + mg, y1 + mg, 0.0])
-    hull = visual_hull(masks, KK, TT, lo, hi, n_voxels=cfg.n_voxels, tolerance=cfg.tolerance,
-                       min_views=cfg.min_views, valid=valid)
+    tol = cfg.tolerance if tolerance is None else tolerance
+    if grid is not None:
+        g_lo = grid.origin - 0.5 * grid.voxel_mm
+        g_hi = g_lo + (np.array(grid.field.shape) - 0.5) * grid.voxel_mm
+        hull = carve(masks, KK, TT, g_lo, g_hi, grid.voxel_mm, tolerance=tol, min_views=cfg.min_views, valid=valid)
+    else:
+        hull = visual_hull(masks, KK, TT, lo, hi, n_voxels=cfg.n_voxels, tolerance=tol,
+                           min_views=cfg.min_views, valid=valid)
     if cfg.base_cut_mm > 0:
         hull = extrude_base(hull, cfg.base_cut_mm)
     return hull
@@ -600,11 +713,24 @@ def label_board(
         fit_px = {im: (classes[im] == BOARD) & ~ambig[im] for im in im_ids}
         res_t = table_classes(get, im_ids, Ks, cam_from_board, spec, width, height, sheets, None, cfg, wrap,
                               extra_px=ambig, fit_px=fit_px, exclude=excl, nearest_in_time=True)
+        refuted, weak = {}, {}
         for im, (cls_t, pred_ok) in zip(im_ids, res_t):
-            refuted = ambig[im] & pred_ok & (cls_t != BOARD)
-            classes[im] = np.where(refuted, UNKNOWN, classes[im]).astype(np.uint8)
-            ambig[im] &= ~pred_ok  # decided
-        hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale)
+            refuted[im] = ambig[im] & pred_ok & (cls_t != BOARD)
+            weak[im] = ambig[im] & ~refuted[im]
+            classes[im] = np.where(refuted[im], UNKNOWN, classes[im]).astype(np.uint8)
+        if cfg.weak_tolerance is None:
+            hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale)
+        else:
+            # The ambiguous pixels left are weak evidence of board (a shadow, or a surface that looks
+            # like one, which the plane prediction cannot refute where the same plane point is in
+            # shadow in the other views too): they carve only where many views agree (a shadow is
+            # there in many views, a dark surface over it in few), and give no vote otherwise.
+            strict = {im: np.where(weak[im], UNKNOWN, classes[im]).astype(np.uint8) for im in im_ids}
+            no_close = {im: weak[im] | refuted[im] for im in im_ids}
+            h_strict = _carve_board(strict, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close)
+            h_loose = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale,
+                                   tolerance=cfg.weak_tolerance, grid=h_strict)
+            hull = intersect_hulls(h_strict, h_loose)
     log.info("hull: %.0f cm^3 in a %s grid of %.2f mm voxels", hull.volume_mm3() / 1000, hull.field.shape,
              hull.voxel_mm)
     proj = HullProjector(hull)
@@ -612,7 +738,7 @@ def label_board(
     for im in wrap(im_ids, desc="back-projection"):
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
         board_px = classes[im] == BOARD
-        m = _clean(trim_to_board(P, board_px & ~ambig[im], band_px), cfg.min_component_px)
+        m = _clean(trim_to_board(P, board_px, band_px), cfg.min_component_px)
         fl = []
         if cfg.refine_off_model and m.any():
             m = _clean(refine_off_model(get(im), m, classes[im], cfg.off_model_band_px * px_scale),

@@ -174,3 +174,78 @@ def test_refine_off_model_cuts_a_bulge_against_the_wall():
     assert out[12:30, 55:105].mean() < 0.1
     checked = np.full((H, W), DIFFERENT, np.uint8)
     assert np.array_equal(refine_off_model(rgb, mask, checked, band_px=8.0), mask)
+
+
+def test_shadow_edge_is_board_not_a_line_of_differences():
+    """A shadow with a soft (3 px) outline: without the shadow-edge test a thin line of DIFFERENT pixels
+    rings it (the window test fails there); with it the outline is board, and a red surface touching
+    the shadow (not a common darkening of the board) stays DIFFERENT."""
+    import cv2
+
+    from nerfpose.labeling.board_method import DIFFERENT, BoardConfig, classify_pixels
+
+    refl, cov, pred, noise = _flat_board_frame(2)
+    s = np.ones(refl.shape, np.float32)
+    s[80:160, 80:180] = 0.55
+    s = cv2.blur(s, (3, 3))  # partly shadowed pixels along the outline
+    ring = np.zeros(refl.shape, bool)
+    ring[76:164, 76:184] = True
+    ring[84:156, 84:176] = False
+    img = pred * s[..., None]
+    off, _ = classify_pixels(np.clip(img + noise, 0, 255).astype(np.uint8), refl, cov,
+                             BoardConfig(shadow_edges=False))
+    assert (off[ring] == DIFFERENT).mean() > 0.02  # the line the edge test removes
+    img[100:140, 180:215] = (150.0, 60.0, 60.0)  # a red surface touching the shadow's outline
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    on, _ = classify_pixels(rgb, refl, cov, BoardConfig())
+    ring[:, 178:] = False
+    assert (on[ring] == DIFFERENT).mean() < 0.005
+    red_off = (classify_pixels(rgb, refl, cov, BoardConfig(shadow_edges=False))[0][100:140, 180:215] == DIFFERENT)
+    red_on = on[100:140, 180:215] == DIFFERENT
+    assert red_on.mean() > 0.9 and red_on.sum() >= red_off.sum() - 10
+
+
+def test_intersect_hulls_on_same_and_other_grids():
+    from nerfpose.labeling.hull import HullGrid, grid_centres, intersect_hulls
+
+    def ball(centre, r, origin, vox, shape):
+        p = grid_centres(np.asarray(origin, float), vox, shape)
+        f = (np.linalg.norm(p - np.asarray(centre), axis=-1) - r).astype(np.float32)
+        return HullGrid(f, np.asarray(origin, float), vox, np.full(shape, 5, np.int16))
+
+    a = ball((0, 0, 0), 10.0, (-15, -15, -15), 0.5, (61, 61, 61))
+    b = ball((8, 0, 0), 10.0, (-15, -15, -15), 0.5, (61, 61, 61))
+    same = intersect_hulls(a, b)
+    assert np.array_equal(same.field, np.maximum(a.field, b.field))
+    r = 10.0  # two caps of height r - 4
+    lens = 2 * np.pi * (r - 4) ** 2 * (3 * r - (r - 4)) / 3
+    assert abs(same.volume_mm3() - lens) / lens < 0.05
+    c = ball((8, 0, 0), 10.0, (-4, -13, -13), 0.7, (40, 38, 38))  # another grid, covering b's ball
+    other = intersect_hulls(a, c)
+    assert abs(other.volume_mm3() - lens) / lens < 0.05
+    far = ball((40, 0, 0), 10.0, (28, -13, -13), 0.7, (36, 38, 38))  # disjoint: empty
+    assert intersect_hulls(a, far).volume_mm3() == 0.0
+
+
+def test_chroma_test_tells_dark_green_from_black_print():
+    """A dark green surface within the lit-board tolerance of black print in every channel matches the
+    board without the chroma test and not with it; the neutral board around stays board."""
+    import cv2
+
+    from nerfpose.labeling.board_method import BOARD, BoardConfig, classify_pixels
+
+    refl, cov, pred, noise = _flat_board_frame(3)
+    img = pred.copy()
+    patch = np.zeros(refl.shape, bool)
+    patch[80:160, 110:210] = True
+    img[patch] += np.array([-8.0, 12.0, -6.0])  # black print (40) -> (32, 52, 34)
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    black = patch & (cv2.dilate(refl, np.ones((9, 9), np.uint8)) < 0.01)  # uniform black under the patch
+    black[:84] = black[156:] = False
+    assert black.sum() > 150
+    off, _ = classify_pixels(rgb, refl, cov, BoardConfig(chroma_rel=0.0))
+    on, _ = classify_pixels(rgb, refl, cov, BoardConfig())
+    assert (off[black] == BOARD).mean() > 0.9
+    assert (on[black] == BOARD).mean() < 0.1
+    rest = (cov > 0.999) & ~cv2.dilate(patch.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert (on[rest] == BOARD).mean() > 0.97

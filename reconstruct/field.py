@@ -35,6 +35,11 @@ def grid_shape(lo: np.ndarray, hi: np.ndarray, n_max: int) -> tuple[np.ndarray, 
     return lo, hi, (int(n[2]), int(n[1]), int(n[0]))
 
 
+def softplus_inv(y: torch.Tensor) -> torch.Tensor:
+    """The raw value whose softplus is ``y`` (> 0), elementwise."""
+    return torch.where(y > 20, y, torch.log(torch.expm1(y.clamp_min(1e-30))))
+
+
 class RowGrads:
     """Gradient rows of a (V, C) grid accumulated by :class:`_SinkGather`: a persistent (V, C) buffer
     and a touched-row mask, emptied by :meth:`take` at a cost that grows with the rows touched, not V

@@ -42,6 +42,7 @@ from nerfpose.reconstruct.field import (
     LazyAdam,
     grid_shape,
     size_estimate,
+    softplus_inv,
     triangulate_centres,
     visual_hull,
 )
@@ -265,8 +266,8 @@ class Reconstructor:
         v = v.view(f.shape)
         with torch.no_grad():
             # outside: the same small density (softplus(-6) / v0) whatever density_scale
-            out = math.log(math.expm1(math.log1p(math.exp(-6.0)) / self.cfg.density_scale))
-            f.values[:, 0] = torch.where(v.reshape(-1) > 0.5, torch.tensor(3.0), torch.tensor(out))
+            out = softplus_inv(F.softplus(torch.tensor(-6.0, dtype=torch.float64)) / self.cfg.density_scale).float()
+            f.values[:, 0] = torch.where(v.reshape(-1) > 0.5, torch.tensor(3.0), out)
             f.values[:, 1:] = 0.0
         f.update_occupancy(dilate=1)
 
@@ -335,8 +336,7 @@ class Reconstructor:
         """Divide the density unit by ``k`` keeping the density itself (``softplus(raw') * k =
         softplus(raw)``): further steps can then reach ``k`` times sharper surfaces."""
         f = self.field
-        sp = F.softplus(f.values[:, 0]) / k
-        f.values[:, 0] = torch.where(sp > 20, sp, torch.log(torch.expm1(sp.clamp_min(1e-30))))
+        f.values[:, 0] = softplus_inv(F.softplus(f.values[:, 0]) / k)
         f.sigma_ref_mm /= k
 
     def _make_optimisers(self) -> None:

@@ -230,24 +230,32 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
     ch_gt = chamfer_mm(gt_mesh.vertices, gt_mesh.faces, gt_mesh.vertices, gt_mesh.faces)
     log(f"  chamfer to the surface (no sample floor) {ch_s / gt_info.diameter * 100:.2f} % ({ch_s:.2f} mm); "
         f"GT against itself (the floor of the sampled chamfer) {ch_gt / gt_info.diameter * 100:.2f} %")
-    # The pose solver's mask renderer at 160x120 against the volumetric render.
+    # The pose solver's mask renderer at 160x120 against the volumetric render: the mesh alone, and
+    # with the contour band volume-rendered from the field (MaskRenderer.from_reconstruction).
     from nerfpose.reconstruct.mask_renderer import MaskRenderer
     from nerfpose.reconstruct.scene import scale_K
 
-    mr = MaskRenderer(m.vertices, m.faces)
-    mr_iou, mr_ms = [], []
+    renderers = {"mesh": MaskRenderer(m.vertices, m.faces),
+                 "mesh+band": MaskRenderer(m.vertices, m.faces, field=rec.field, obj_from_nerf=m.obj_from_nerf, s=rec.s)}
+    mr_stats = {}
+    vols = []
     for i in range(len(test.im_ids)):
         K2 = scale_K(test.K[i], 0.5)
         cfn = test.cam_from_world[i] @ bfn
-        vol = render_image(rec.field, K2, cfn, 160, 120, rec.s)["mask"] > 0.5
-        cfo = cfn @ np.linalg.inv(m.obj_from_nerf)
-        mr.render_mask(K2, cfo, (160, 120))
-        t = time.perf_counter()
-        mm = mr.render_mask(K2, cfo, (160, 120))
-        mr_ms.append(1000 * (time.perf_counter() - t))
-        mr_iou.append((mm & vol).sum() / max(1, (mm | vol).sum()))
-    log(f"  mask renderer 160x120: median {np.median(mr_ms):.2f} ms, IoU vs volume min {min(mr_iou):.4f} "
-        f"mean {np.mean(mr_iou):.4f}")
+        vols.append((K2, cfn @ np.linalg.inv(m.obj_from_nerf), render_image(rec.field, K2, cfn, 160, 120, rec.s,
+                                                                           rgb=False)["mask"] > 0.5))
+    for kind, mr in renderers.items():
+        mr_iou, mr_ms = [], []
+        for K2, cfo, vol in vols:
+            mr.render_mask(K2, cfo, (160, 120))
+            t = time.perf_counter()
+            mm = mr.render_mask(K2, cfo, (160, 120))
+            mr_ms.append(1000 * (time.perf_counter() - t))
+            mr_iou.append((mm & vol).sum() / max(1, (mm | vol).sum()))
+        mr_stats[kind] = {"ms_median": float(np.median(mr_ms)), "iou_min": float(min(mr_iou)),
+                          "iou_mean": float(np.mean(mr_iou))}
+        log(f"  mask renderer ({kind}) 160x120: median {np.median(mr_ms):.2f} ms, IoU vs volume min "
+            f"{min(mr_iou):.4f} mean {np.mean(mr_iou):.4f}")
     row = {"object": name, "iou_heldout": iou_h, "psnr_heldout": psnr_h, "iou_test": iou_t,
            "psnr_mean": hm["psnr_mean"], "psnr_interp": hm["psnr_interp"], "psnr_fit_inner": hm["psnr_fit_inner"],
            "chamfer_pct": ch / gt_info.diameter * 100, "chamfer_mm": ch,
@@ -256,7 +264,7 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
            "pose_rot_deg": rot_err, "pose_t_pct": t_err / gt_info.diameter * 100,
            "fit_s": wall_fit, "total_s": res.timings["total_s"] - state["eval_s"], "curve": curve,
            "gtobj_from_obj": A, "board_from_obj": m.board_from_obj, "gt_board_from_obj": np.linalg.inv(_gt_from_board(cap)),
-           "warnings": res.warnings, "frame_info": m.frame_info}
+           "warnings": res.warnings, "frame_info": m.frame_info, "mask_renderer": mr_stats}
     return row
 
 
@@ -435,6 +443,12 @@ def main(argv=None) -> int:
     print(HEADER)
     for r in rows:
         print(fmt_row(r))
+    print("\nmask renderer at 160x120 on the test views, against the volumetric render (opacity > 0.5): "
+          "median ms per mask, IoU min / mean")
+    for r in rows:
+        st = r.get("mask_renderer", {})
+        print(f"{r['object']:>10s} | " + " | ".join(
+            f"{k}: {v['ms_median']:.2f} ms {v['iou_min']:.4f} / {v['iou_mean']:.4f}" for k, v in st.items()))
     return 0
 
 

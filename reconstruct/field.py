@@ -382,6 +382,21 @@ class GridField(torch.nn.Module):
 # Visual hull
 
 
+def field_from_weights(weights: dict, device: str | torch.device = "cpu") -> GridField:
+    """The field saved by ``nerfpose reconstruct`` (``OUT/nerf/obj_XXXXXX.pt``, read with
+    ``torch.load(..., weights_only=True)``), with its occupancy and normals recomputed."""
+    f = GridField(weights["lo"].cpu().numpy(), weights["hi"].cpu().numpy(), tuple(int(n) for n in weights["shape"]),
+                  float(weights["sigma_ref_mm"]), colour_upsample=int(weights.get("colour_upsample", 1)))
+    with torch.no_grad():
+        f.values.copy_(weights["values"])
+        if f.colour is not None:
+            f.colour.copy_(weights["colour"])
+    f = f.to(device)
+    f.update_occupancy()
+    f.update_normals()
+    return f
+
+
 def visual_hull(masks: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                 n_max: int = 64, tolerance: int = 0, dilate_px: int = 1,
                 min_seen: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

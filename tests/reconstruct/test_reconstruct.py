@@ -17,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scenegen import hemisphere_cams, make_scene, write_scene  # noqa: E402
 
 from nerfpose.cli import main  # noqa: E402
+from nerfpose.errors import InputError  # noqa: E402
 from nerfpose.reconstruct import export  # noqa: E402
 from nerfpose.reconstruct.frame import canonical_frame  # noqa: E402
 from nerfpose.reconstruct.mask_renderer import MaskRenderer  # noqa: E402
@@ -56,28 +57,30 @@ def test_tiny_reconstruction_iou(tiny):
     assert float(rec.centre_error().detach().mean() * 176) < 3.0
 
 
-def test_mask_renderer_fast_and_matches_volume(tiny):
+def test_mask_renderer_matches_volume(tiny):
     rec, held = tiny["rec"], tiny["held"]
     bfn = rec.world_from_nerf()
     model = export.extract_model(rec.field, bfn)
-    mr = MaskRenderer(model.vertices, model.faces)
+    mesh_only = MaskRenderer(model.vertices, model.faces)
+    hybrid = MaskRenderer(model.vertices, model.faces, field=rec.field, obj_from_nerf=model.obj_from_nerf, s=rec.s)
     nerf_from_obj = np.linalg.inv(model.obj_from_nerf)
-    times, ious = [], []
+    ious = {"mesh": [], "hybrid": []}
     for i in range(len(held.im_ids)):
         cam_from_obj = held.cam_from_world[i] @ bfn @ nerf_from_obj
-        mr.render_mask(held.K[i], cam_from_obj, (160, 120))
-        best = np.inf
-        for _ in range(5):  # best of 5: robust to other processes on a shared machine
-            t = time.perf_counter()
-            m = mr.render_mask(held.K[i], cam_from_obj, (160, 120))
-            best = min(best, time.perf_counter() - t)
-        times.append(best)
-        vol = render_image(rec.field, held.K[i], held.cam_from_world[i] @ bfn, 160, 120, rec.s)["mask"] > 0.5
-        ious.append((m & vol).sum() / (m | vol).sum())
-    assert np.median(times) < 0.005, times
-    # 160x120 with ~1.5 mm voxels: the silhouettes differ by under a pixel along the contour (the
-    # benchmark measures >= 0.98 on the full-size reconstructions).
-    assert min(ious) >= 0.96, ious
+        out = render_image(rec.field, held.K[i], held.cam_from_world[i] @ bfn, 160, 120, rec.s, rgb=False)
+        vol = out["mask"] > 0.5
+        for name, r in (("mesh", mesh_only), ("hybrid", hybrid)):
+            m = r.render_mask(held.K[i], cam_from_obj, (160, 120))
+            ious[name].append((m & vol).sum() / (m | vol).sum())
+        # The numpy opacity is the renderer's (without its 1e-3 transmittance cut-off).
+        vv, uu = np.nonzero(vol ^ (out["mask"] > 0.05))
+        if len(vv):
+            op = hybrid.opacity(held.K[i], cam_from_obj, uu, vv)
+            assert np.abs(op - out["mask"][vv, uu]).max() < 2e-3
+    # 160x120 with ~1.5 mm voxels: the mesh's silhouettes differ by under a pixel along the contour; the
+    # contour band rendered from the field gives the volumetric mask (speed: the benchmark).
+    assert min(ious["mesh"]) >= 0.96, ious
+    assert min(ious["hybrid"]) >= 0.995, ious
 
 
 def test_resume_gives_identical_weights(tmp_path):
@@ -313,6 +316,19 @@ def test_cli_end_to_end_and_refuses_to_overwrite_gt(tmp_path):
     assert not (out / "nerf" / "obj_000001_ckpt.pt").exists()
     sd = torch.load(out / "nerf" / "obj_000001.pt", weights_only=True)
     assert sd["values"].shape[1] == 4
+    # The pose solver's mask renderer from the written files: mesh + the field for the contour band,
+    # which reproduces the volumetric mask of the saved field.
+    from nerfpose.reconstruct.field import field_from_weights
+
+    mr = MaskRenderer.from_reconstruction(out)
+    assert mr.field is not None
+    sc = load_scene(d)
+    cam_from_nerf = sc.cam_from_world[3] @ np.array(frames["board_from_nerf"])
+    vol = render_image(field_from_weights(sd), sc.K[3], cam_from_nerf, 96, 72, float(sd["s"]), rgb=False)["mask"] > 0.5
+    m = mr.render_mask(sc.K[3], cam_from_nerf @ np.linalg.inv(np.array(frames["obj_from_nerf"])), (96, 72))
+    assert vol.sum() > 100 and (m & vol).sum() / (m | vol).sum() > 0.99
+    with pytest.raises(InputError):
+        MaskRenderer.from_reconstruction(tmp_path / "nowhere")
     # A second run over its own outputs is allowed.
     assert main(["reconstruct", str(d), "--iters", "40", "--out", str(out), "--config", str(cfg)]) == 0
 

@@ -4,7 +4,8 @@ Synthetic: for each object and seed, a capture is made with ``nerfpose.datasets.
 (cached under --work), its train scene is labelled with the ``board`` method (written to a separate
 folder, so the GT masks stay untouched) and every frame's mask is compared with GT ``mask_visib``
 (no occluders in the train split): IoU median / 5th percentile / minimum, and the box error (largest
-absolute difference of the four ``bbox_visib`` numbers, px).
+absolute difference of the four ``bbox_visib`` numbers, px; and the worst frame's worst edge, signed:
++ = the mask reaches right of / below the GT edge).
 
 Real (--dtu): DTU scan 37 (../shared/data/dtu_scan37_neus_subset): GrabCut from the boxes of the real
 masks, then the multi-view visual-hull refinement with the given cameras.
@@ -46,18 +47,24 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
     res = label_board(scene.rgb, ids, {i: cams[i].K for i in ids}, {i: cams[i].cam_from_world for i in ids},
                       spec, scene.width, scene.height, BoardConfig(refine=refine))
     dt = time.perf_counter() - t0
-    ious, boxerr = [], []
+    ious, boxerr, worst = [], [], (0.0, "")
     for i in ids:
         gt = load_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png")
         m = res.masks[i]
         ious.append(mask_iou(m, gt))
         boxerr.append(float(np.max(np.abs(np.array(mask_box(m)) - np.array(mask_box(gt))))))
+        # signed error of each edge (left, top, right, bottom; + = the mask reaches right / down of GT)
+        (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
+        edges = np.array([x - gx, y - gy, x + w - gx - gw, y + h - gy - gh], float)
+        k = int(np.argmax(np.abs(edges)))
+        if abs(edges[k]) > abs(worst[0]):
+            worst = (edges[k], f"f{i}:{('left', 'top', 'right', 'bottom')[k]}{edges[k]:+.0f}")
     ious, boxerr = np.array(ious), np.array(boxerr)
     return {"object": obj, "seed": seed, "frames": len(ids), "median": float(np.median(ious)),
             "p5": float(np.percentile(ious, 5)), "min": float(ious.min()),
             "box_med": float(np.median(boxerr)), "box_max": float(boxerr.max()), "box_p95": float(np.percentile(boxerr, 95)),
             "box_le2": float(np.mean(boxerr <= 2)), "flagged": sum(bool(f) for f in res.flags.values()),
-            "s_per_frame": dt / len(ids), "ious": ious}
+            "s_per_frame": dt / len(ids), "ious": ious, "box_worst": worst[1]}
 
 
 def dtu_rows(data: Path) -> list[dict]:
@@ -104,14 +111,15 @@ def main() -> None:
         print(f"board method, {args.frames} frames at {size[0]}x{size[1]}, IoU vs GT mask_visib "
               f"(refine={args.refine}); box error = max |bbox_visib difference| px")
         print(f"{'object':9s} {'seed':>4s} {'median':>7s} {'p5':>7s} {'min':>7s} {'box med':>7s} "
-              f"{'box p95':>7s} {'box max':>7s} {'box<=2':>6s} {'flag':>4s} {'s/frame':>7s}")
+              f"{'box p95':>7s} {'box max':>7s} {'box<=2':>6s} {'flag':>4s} {'s/frame':>7s}  worst box edge")
         allv = []
         for obj in args.objects.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
                 r = synth_row(obj, seed, args.frames, size, args.work, args.refine)
                 allv.append(r["ious"])
                 print(f"{obj:9s} {seed:4d} {r['median']:7.4f} {r['p5']:7.4f} {r['min']:7.4f} {r['box_med']:7.1f} "
-                      f"{r['box_p95']:7.1f} {r['box_max']:7.1f} {r['box_le2']:6.2f} {r['flagged']:4d} {r['s_per_frame']:7.2f}",
+                      f"{r['box_p95']:7.1f} {r['box_max']:7.1f} {r['box_le2']:6.2f} {r['flagged']:4d} {r['s_per_frame']:7.2f}  "
+                      f"{r['box_worst']}",
                       flush=True)
         v = np.concatenate(allv)
         print(f"{'all':9s} {'':4s} {np.median(v):7.4f} {np.percentile(v, 5):7.4f} {v.min():7.4f}")

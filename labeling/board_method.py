@@ -5,7 +5,7 @@ For each frame the board's appearance is predicted from its pose and the board i
 smoothly over the image, robust to the object and its shadow: :func:`fit_photometry`), and every pixel
 is classified (:func:`classify_pixels`) as
 
-* ``BOARD``: explained by the lit board (with a one-pixel tolerance at the pattern's edges), or by the
+* ``BOARD``: explained by the lit board (with a half-pixel tolerance at the pattern's edges), or by the
   board in shadow (the board pattern, darkened by a common factor in all channels);
 * ``UNKNOWN``: off the board (the table is not modelled), at the board's outline, or dark where the
   board is uniformly black (a dark object and the black print cannot be told apart there);
@@ -21,7 +21,8 @@ DIFFERENT, they form thin lines around the shadow, to which the closing below wo
 A voxel of the volume above the board survives only if it projects onto a non-``BOARD`` pixel in
 nearly all the views where it is in the image (tolerant visual-hull carving, :mod:`.hull`); each
 view's non-``BOARD`` region is first closed morphologically, because object surface that matches the
-print (cream on paper, dark on black) shows up as bites into it and would carve true voxels. The hull's
+print (cream on paper, dark on black) shows up as bites into it and would carve true voxels. The
+closing leaves open the board seen through a hole in the object (:func:`close_candidate`). The hull's
 surface is rendered back into every frame and the pixels that the frame itself shows to be board, in a
 band along the hull's outline, are removed, which gives pixel-sharp outlines against the board. Where the
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
@@ -62,6 +63,9 @@ class BoardConfig:
         shadow_window: side (px) of the window in which a shadow must reproduce the board pattern.
         chroma_rel: a lit-board match is refused where the residual's hue departs from neutral by
             more than this fraction of the contrast, over a window (see :func:`tinted`; 0: off).
+        chroma_sigmas: ... or by more than this many robust spreads of the board's own window means.
+        edge_tolerance_px: the lit board's prediction tolerates a pose error of this many pixels at
+            the print's edges (<= 0.5: :func:`reflectance_envelope`; larger: the 3 x 3 min / max).
         shadow_edges: also explain as board the pixels along a shadow's outline, between the lit
             board and the shadow (see :func:`shadow_edge`).
         max_height_mm: height of the carving volume above the board (None: the board's longer side).
@@ -79,6 +83,8 @@ class BoardConfig:
             diameter (px at 640 px image width; scaled with the width): object surface that matches
             the print (cream on paper, dark on black) shows as bites and holes in the candidate, which
             would otherwise carve true voxels (0: off).
+        open_holes: the closing leaves open the print seen through a hole in the object (a mug's
+            handle; see :func:`close_candidate`).
         table: also classify the table around the sheet (the plane z = 0 beyond the board), by
             predicting it from ``table_partners`` other views warped onto the plane
             (:mod:`.plane`): where the prediction matches within ``table_thr`` grey levels it is BOARD
@@ -113,6 +119,8 @@ class BoardConfig:
     shadow_window: int = 5
     shadow_edges: bool = True
     chroma_rel: float = 0.03
+    chroma_sigmas: float = 4.0
+    edge_tolerance_px: float = 0.5
     max_height_mm: float | None = None
     footprint_margin_mm: float = 0.0
     tolerance: float = 0.08
@@ -125,6 +133,7 @@ class BoardConfig:
     min_component_px: int = 20
     open_px: int = 5
     close_px: int = 21
+    open_holes: bool = True
     weak_tolerance: float | None = 0.25
     table: bool = True
     table_thr: float = 16.0
@@ -229,25 +238,26 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
         return None
     B = _basis(W, H, ys.astype(np.float64), xs.astype(np.float64))
     X = np.concatenate([B * b[:, None], B], axis=1)
-    coef = np.zeros((3, 12))
-    sigma = np.zeros(3)
-    for c in range(3):
-        y = rgb[ys, xs, c].astype(np.float64)
-        w = np.ones(len(y), bool)
-        for _ in range(iters):
-            sol, *_ = np.linalg.lstsq(X[w], y[w], rcond=None)
-            r = y - X @ sol
-            s = 1.4826 * np.median(np.abs(r[w] - np.median(r[w]))) + 0.5
-            w_new = np.abs(r) < 3.0 * s
-            if w_new.sum() < 50:
-                break
-            if np.array_equal(w_new, w):
-                w = w_new
-                break
-            w = w_new
-        coef[c] = sol
-        sigma[c] = s
-    return Photometry(coef, sigma)
+    Y = rgb[ys, xs].astype(np.float64)  # (N, 3)
+    # One inlier set for the three channels, which also refuses samples off in hue (the residual
+    # less its channel mean): a coloured surface that matches the print within the tolerance in
+    # every channel (dark green on black) would otherwise pull the fit's offsets towards its colour
+    # around it, and the neutral print there would then look tinted.
+    w = np.ones(len(Y), bool)
+    for _ in range(iters):
+        sol, *_ = np.linalg.lstsq(X[w], Y[w], rcond=None)  # (12, 3)
+        r = Y - X @ sol
+        q = r - r.mean(axis=1, keepdims=True)
+        med_r, med_q = np.median(r[w], axis=0), np.median(q[w], axis=0)
+        s = 1.4826 * np.median(np.abs(r[w] - med_r), axis=0) + 0.5
+        s_q = 1.4826 * np.median(np.abs(q[w] - med_q), axis=0) + 0.5
+        w_new = np.all(np.abs(r) < 3.0 * s, axis=1) & np.all(np.abs(q - med_q) < 3.0 * s_q, axis=1)
+        if w_new.sum() < 50:
+            break
+        if np.array_equal(w_new, w):
+            break
+        w = w_new
+    return Photometry(sol.T.copy(), s)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -255,7 +265,7 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
 
 
 def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma: np.ndarray,
-           cfg: BoardConfig, lit: np.ndarray | None = None) -> np.ndarray:
+           cfg: BoardConfig, lit: np.ndarray | None = None, refl: np.ndarray | None = None) -> np.ndarray:
     """Pixels (H, W) bool whose colour departs from the lit board's in hue, consistently over a
     ``cfg.shadow_window`` window: the print is neutral, so the residual to the prediction of a lit
     board pixel is about the same in every channel (exposure and shading errors are common to them),
@@ -267,9 +277,15 @@ def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma
             the photometric gain; sigma: (3,) noise sigmas (grey levels).
         lit: (H, W) bool, the pixels that match the lit board in every channel: only they enter the
             window means (the object's own colours next to the board would tint it).
+        refl: (H, W) the predicted reflectance: the spread is then measured separately on dark and
+            on bright print.
     Returns:
         where the window's mean residual, less its channel mean, exceeds ``cfg.chroma_rel`` of the
-        black-to-white contrast (or two noise sigmas) in some channel.
+        black-to-white contrast in some channel, or ``cfg.chroma_sigmas`` times the robust spread of
+        that window mean over the ``lit`` pixels (mostly board: how far the neutral print's window
+        means scatter in this frame); without ``lit``, two noise sigmas. The window mean's own spread,
+        not the per-pixel noise sigma, is the scale: averaging the window removes most of the noise
+        (a cream surface on white paper, 9 grey levels off in blue, passes a 2-sigma test at sigma 7).
     """
     import cv2
 
@@ -278,10 +294,25 @@ def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma
     ksz = (cfg.shadow_window, cfg.shadow_window)
     if lit is None:
         dm = cv2.blur(d, ksz)
+        floor = 2.0 * np.asarray(sigma, np.float32)[None, None, :]
     else:
         w = lit.astype(np.float32)
         dm = cv2.blur(d * w[..., None], ksz) / np.maximum(cv2.blur(w, ksz), 1e-3)[..., None]
-    thr = np.maximum(cfg.chroma_rel * A, 2.0 * np.asarray(sigma, np.float32)[None, None, :])
+        # the spread by print tone (the model fits black print less well than white paper)
+        tones = [np.ones(lit.shape, bool)] if refl is None else [refl < 0.5, refl >= 0.5]
+        floor = np.zeros(dm.shape, np.float32)
+        rng = np.random.default_rng(0)
+        for tone in tones:
+            sample = dm[lit & tone]
+            if len(sample) > 20000:
+                sample = sample[rng.choice(len(sample), 20000, replace=False)]
+            if len(sample) >= 50:
+                med = np.median(sample, axis=0)
+                f = cfg.chroma_sigmas * 1.4826 * np.median(np.abs(sample - med), axis=0)
+            else:
+                f = 2.0 * np.asarray(sigma, np.float32)
+            floor[tone] = f
+    thr = np.maximum(cfg.chroma_rel * A, floor)
     return np.any(np.abs(dm) > thr, axis=-1)
 
 
@@ -319,14 +350,37 @@ def shadow_edge(img: np.ndarray, pred: np.ndarray, lo: np.ndarray, hi: np.ndarra
     return ok & near_lit & near_sh
 
 
+def reflectance_envelope(refl: np.ndarray, shift_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The least and the greatest (H, W) of the predicted reflectance ``refl`` (H, W) over shifts of
+    up to ``shift_px`` (<= 0.5) pixels along either image axis (linear interpolation between a pixel
+    and its four neighbours): the prediction's tolerance to a pose error of that size. The 3 x 3
+    min / max (a whole pixel) accepts any grey between black and white next to every print edge,
+    which in a marker's dense cells is most of the area, so any object surface there matched the
+    print."""
+    r = np.pad(refl, 1, mode="edge")
+    c = r[1:-1, 1:-1]
+    a = float(np.clip(shift_px, 0.0, 0.5))
+    lo, hi = c.copy(), c.copy()
+    for nb in (r[:-2, 1:-1], r[2:, 1:-1], r[1:-1, :-2], r[1:-1, 2:]):
+        v = (1.0 - a) * c + a * nb
+        np.minimum(lo, v, out=lo)
+        np.maximum(hi, v, out=hi)
+    return lo, hi
+
+
 def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: BoardConfig,
-                    seed: int = 0) -> tuple[np.ndarray, dict]:
+                    seed: int = 0, maps: dict | None = None) -> tuple[np.ndarray, dict]:
     """Classes (H, W) uint8 of one frame, and numbers for the report.
 
     BOARD, UNKNOWN, DIFFERENT as in the module docstring, and AMBIGUOUS: explained only as a shadow on
     uniform print (white paper or a black square) at this frame's shadow level, which a surface that
     happens to look like shadowed print (a dark object over a black square) also is; :func:`label_board`
     decides these pixels by the plane prediction from other views (a shadow lies on the plane).
+
+    ``maps``: when given, receives (H, W) bool maps ``print_dark`` and ``print_light`` (the print's
+    two tones away from its edges) and ``explained`` (board explained as lit or shadowed board), by
+    which :func:`close_candidate` tells the board seen through a hole from a surface that matches one
+    print tone by chance.
     """
     import cv2
 
@@ -340,6 +394,8 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     rmax = cv2.dilate(refl, k3)
     flat = inner & (rmax - rmin < 0.05)
     ph = fit_photometry(rgb, refl, flat, seed=seed)
+    if cfg.edge_tolerance_px <= 0.5:
+        rmin, rmax = reflectance_envelope(refl, cfg.edge_tolerance_px)
     cls = np.full((H, W), UNKNOWN, np.uint8)
     if ph is None:
         return cls, {"board_fit": False}
@@ -351,7 +407,7 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     thr = np.maximum(cfg.diff_rel * A, cfg.diff_sigma * ph.sigma[None, None, :].astype(np.float32))
     lit = inner & np.all(res <= thr, axis=-1)
     if cfg.chroma_rel > 0:
-        lit &= ~tinted(img, lo, hi, A, ph.sigma, cfg, lit)
+        lit &= ~tinted(img, lo, hi, A, ph.sigma, cfg, lit, cv2.blur(refl, (cfg.shadow_window,) * 2))
 
     # the board in shadow: obs = s * prediction over a small window, the same s in every channel
     pred = A * refl[..., None] + C
@@ -414,6 +470,12 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     cls[board] = BOARD
     cls[board & ambiguous] = AMBIGUOUS
     cls[dark_on_black & ~board] = UNKNOWN
+    if maps is not None:
+        # the print away from its edges (at an edge the one-pixel tolerance accepts any grey between
+        # black and white), by tone, and where the frame explains it as board
+        maps["print_dark"] = flat & (refl < 0.5)
+        maps["print_light"] = flat & (refl >= 0.5)
+        maps["explained"] = board & (lit | shadow)
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
                  "board_px": int(inner.sum()), "shadow_px": int(shadow.sum()),
                  "ambiguous_px": int((board & ambiguous).sum()),
@@ -561,6 +623,60 @@ def _close(mask: np.ndarray, diameter_px: int) -> np.ndarray:
     return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, k) > 0
 
 
+def close_candidate(cand: np.ndarray, diameter_px: int, exclude: np.ndarray | None = None,
+                    print_maps: dict | None = None, different: np.ndarray | None = None,
+                    min_tone_px: int = 10, min_board: float = 0.9, seal_px: int = 7) -> np.ndarray:
+    """The candidate (non-board) region (H, W) bool of a view, closed with a disc of ``diameter_px``,
+    except over the print seen through a hole in the object.
+
+    The closing bridges the bites that object surface matching one print tone leaves in the
+    candidate; it would as well fill the board seen through a hole in the object (a mug's handle),
+    which the hull could then never carve. A region enclosed by ``different`` (H, W) bool (the pixels
+    that differ from the board, default ``cand``; a connected part of the rest that neither touches
+    the image border nor is the largest) is the board seen through a hole when it reproduces the
+    print: in each print tone (away from the print's edges) at least ``min_tone_px`` of its pixels
+    are explained as lit or shadowed board, and ``min_board`` of them are board (a surface that
+    matches one tone by chance does not match the other). Its board pixels then stay open. The
+    enclosure is first closed with a disc of ``seal_px`` (gaps of a few pixels do not open it). Bites, which reach the board around
+    the object, are closed whatever they hold.
+
+    Args:
+        print_maps: (H, W) bool maps ``print_dark``, ``print_light`` (the print's two tones, away
+            from its edges) and ``explained`` (board pixels explained as lit or shadowed board),
+            as :func:`classify_pixels` gives them; None: plain closing.
+        exclude: pixels left out of the closing (added back as they were).
+    """
+    import cv2
+
+    base = cand if exclude is None else cand & ~exclude
+    closed = _close(base, diameter_px) | cand
+    if print_maps is None or not (print_maps["explained"] & ~cand).any():
+        return closed
+    # gaps of a few pixels in the enclosure (a print edge under the handle's outline, which the
+    # one-pixel tolerance explains) do not open the hole to the board around
+    diff = _close(cand if different is None else different, seal_px)
+    n, lab = cv2.connectedComponents((~diff).astype(np.uint8), connectivity=4)
+    if n <= 2:
+        return closed
+    outer = np.zeros(n, bool)
+    outer[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = True
+    area = np.bincount(lab.ravel(), minlength=n)
+    area[0] = 0
+    outer[int(np.argmax(area))] = True
+    hole = ~outer
+    hole[0] = False
+    ex = print_maps["explained"] & ~cand
+    for tone in (print_maps["print_dark"], print_maps["print_light"]):
+        n_t = np.bincount(lab[tone], minlength=n)
+        n_b = np.bincount(lab[tone & ~cand], minlength=n)
+        n_e = np.bincount(lab[tone & ex], minlength=n)
+        hole &= (n_e >= min_tone_px) & (n_b >= min_board * n_t)
+    if not hole.any():
+        return closed
+    opened = cv2.dilate(hole[lab].astype(np.uint8), np.ones((seal_px, seal_px), np.uint8)) > 0  # and its rim
+    return closed & ~(opened & ~cand)
+
+
 def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
     import cv2
 
@@ -574,20 +690,23 @@ def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
 
 def _carve_board(classes: dict, sheets: dict, carve_ids: list[int], Ks: dict, cam_from_board: dict,
                  spec: BoardSpec, cfg: BoardConfig, px_scale: float, no_close: dict | None = None,
-                 tolerance: float | None = None, grid: HullGrid | None = None) -> HullGrid:
+                 tolerance: float | None = None, grid: HullGrid | None = None,
+                 print_maps: dict | None = None) -> HullGrid:
     """The tolerant visual hull of the non-board regions of ``carve_ids`` (UNKNOWN pixels: no vote).
 
     ``no_close``: per frame, (H, W) bool pixels (UNKNOWN: no vote) left out of the closing of the
     candidate region, so that the closing does not bridge the object to them. ``tolerance``: instead
     of ``cfg.tolerance``. ``grid``: carve on that hull's voxel grid (one pass, every part kept).
+    ``print_maps``: per frame, the maps of :func:`classify_pixels` by which the closing leaves the
+    board seen through holes open (see :func:`close_candidate`).
     """
     close_px = int(round(cfg.close_px * px_scale)) | 1 if cfg.close_px > 1 else 0
 
     def cand(im):
         c = classes[im] != BOARD
-        if no_close is not None and no_close.get(im) is not None:
-            return _close(c & ~no_close[im], close_px) | c
-        return _close(c, close_px)
+        ex = None if no_close is None else no_close.get(im)
+        pm = None if print_maps is None else print_maps.get(im)
+        return close_candidate(c, close_px, ex, pm, different=classes[im] == DIFFERENT)
 
     masks = np.stack([cand(im) for im in carve_ids])
     valid = np.stack([sheets[im] & (classes[im] != UNKNOWN) for im in carve_ids])
@@ -677,11 +796,14 @@ def label_board(
     classes: dict[int, np.ndarray] = {}
     extra: dict[int, dict] = {}
     sheets: dict[int, np.ndarray] = {}
+    print_maps: dict[int, dict | None] = {}
     for im in wrap(im_ids, desc="board prediction"):
         rgb = get(im)
         refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
                                   cfg.supersample, _tex=tex)
-        classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im))
+        maps: dict = {}
+        classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps)
+        print_maps[im] = maps if cfg.open_holes and maps else None
         sheets[im] = cov > 0.999
     ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
     for im in im_ids:
@@ -701,7 +823,7 @@ def label_board(
     carve_ids = _spread(fitted, cfg.max_carve_views)
     px_scale = width / 640.0
     band_px = None if cfg.trim_band_px is None else cfg.trim_band_px * px_scale
-    hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale)
+    hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, print_maps=print_maps)
     if cfg.table and cfg.resolve_ambiguous and any(a.any() for a in ambig.values()):
         # Ambiguous pixels (a shadow on uniform print, or a surface that looks like one): a shadow lies
         # on the plane, so the other views, warped through the plane where the first hull does not
@@ -719,7 +841,7 @@ def label_board(
             weak[im] = ambig[im] & ~refuted[im]
             classes[im] = np.where(refuted[im], UNKNOWN, classes[im]).astype(np.uint8)
         if cfg.weak_tolerance is None:
-            hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale)
+            hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, print_maps=print_maps)
         else:
             # The ambiguous pixels left are weak evidence of board (a shadow, or a surface that looks
             # like one, which the plane prediction cannot refute where the same plane point is in
@@ -727,9 +849,10 @@ def label_board(
             # there in many views, a dark surface over it in few), and give no vote otherwise.
             strict = {im: np.where(weak[im], UNKNOWN, classes[im]).astype(np.uint8) for im in im_ids}
             no_close = {im: weak[im] | refuted[im] for im in im_ids}
-            h_strict = _carve_board(strict, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close)
+            h_strict = _carve_board(strict, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close,
+                                    print_maps=print_maps)
             h_loose = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale,
-                                   tolerance=cfg.weak_tolerance, grid=h_strict)
+                                   tolerance=cfg.weak_tolerance, grid=h_strict, print_maps=print_maps)
             hull = intersect_hulls(h_strict, h_loose)
     log.info("hull: %.0f cm^3 in a %s grid of %.2f mm voxels", hull.volume_mm3() / 1000, hull.field.shape,
              hull.voxel_mm)

@@ -249,3 +249,121 @@ def test_chroma_test_tells_dark_green_from_black_print():
     assert (on[black] == BOARD).mean() < 0.1
     rest = (cov > 0.999) & ~cv2.dilate(patch.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     assert (on[rest] == BOARD).mean() > 0.97
+
+
+def test_chroma_scale_is_the_window_spread_not_the_pixel_noise():
+    """A cream surface on white paper, 9 grey levels short in blue, under pixel noise of sigma 7: the
+    window mean of its hue residual is far outside the board's own spread of window means, though
+    within two pixel sigmas (the old scale), so it is not taken for lit paper."""
+    import cv2
+
+    from nerfpose.labeling.board_method import BOARD, BoardConfig, classify_pixels
+
+    refl, cov, pred, _ = _flat_board_frame()
+    noise = np.random.default_rng(5).normal(0.0, 7.0, pred.shape)
+    img = pred.copy()
+    patch = np.zeros(refl.shape, bool)
+    patch[90:150, 130:190] = True
+    img[patch] += np.array([3.0, 3.0, -9.0])
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    white = patch & (cv2.erode(refl, np.ones((9, 9), np.uint8)) > 0.99)
+    white[:94] = white[146:] = False
+    assert white.sum() > 150
+    loose, _ = classify_pixels(rgb, refl, cov, BoardConfig(chroma_sigmas=1e3))  # only chroma_rel
+    on, _ = classify_pixels(rgb, refl, cov, BoardConfig())
+    assert (loose[white] == BOARD).mean() > 0.5
+    assert (on[white] == BOARD).mean() < 0.1
+    rest = (cov > 0.999) & ~cv2.dilate(patch.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert (on[rest] == BOARD).mean() > 0.97
+
+
+def test_photometric_fit_ignores_a_coloured_surface_that_matches_the_print():
+    """A large dark green patch over black print, within the per-channel tolerance, must not pull
+    the fitted offsets towards green: fitted per channel on its own, it does, and the neutral black
+    print around the patch then looks tinted."""
+    from nerfpose.labeling.board_method import fit_photometry
+
+    refl, cov, pred, noise = _flat_board_frame(1)
+    img = pred.copy()
+    patch = np.zeros(refl.shape, bool)
+    patch[70:170, 30:130] = True
+    dark = patch & (refl < 0.1)
+    img[dark] += np.array([-6.0, 10.0, -12.0])  # black print 40 -> (34, 50, 28)
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    flat = cov > 0.999
+    ph = fit_photometry(rgb, refl, flat)
+    A, C = ph.maps(320, 240)
+    # the offset is the black print's level (40) in every channel, on the patch's side too
+    assert np.abs(C[120, 80] - 40.0).max() < 2.5
+    assert np.abs(C[120, 300] - 40.0).max() < 2.5
+
+
+def test_reflectance_envelope_is_half_a_pixel():
+    """Next to a sharp print edge the 3 x 3 min / max accepts any grey; the half-pixel envelope only
+    the greys a half-pixel pose error gives; the board seen with a 0.3 px pose error stays board."""
+    import cv2
+
+    from nerfpose.capture.board import BoardSpec
+    from nerfpose.labeling.board_method import (
+        BOARD,
+        BoardConfig,
+        classify_pixels,
+        predict_board,
+        reflectance_envelope,
+    )
+
+    r = np.zeros((5, 6), np.float32)
+    r[:, 3:] = 1.0
+    lo, hi = reflectance_envelope(r, 0.5)
+    assert hi[2, 2] == 0.5 and lo[2, 3] == 0.5 and hi[2, 1] == 0.0
+    assert cv2.dilate(r, np.ones((3, 3), np.uint8))[2, 2] == 1.0
+
+    refl, cov, pred, noise = _flat_board_frame(2)
+    spec = BoardSpec()
+    w, h = spec.size_mm
+    K = np.array([[300.0, 0, 159.5 + 0.3], [0, 300.0, 119.5 - 0.2], [0, 0, 1]])  # 0.3 px off
+    T = look_at(np.array([w / 2 + 5.0, h / 2 + 3.0, -300.0]), np.array([w / 2, h / 2, 0.0]), up=np.array([0, -1.0, 0]))
+    r_true, _ = predict_board(spec, K, T, 320, 240)
+    img = 40.0 + 180.0 * np.repeat(r_true[..., None], 3, axis=-1)
+    grey = np.zeros(refl.shape, bool)
+    grey[90:150, 130:190] = True
+    edge = grey & (cv2.dilate(refl, np.ones((3, 3), np.uint8)) - cv2.erode(refl, np.ones((3, 3), np.uint8)) > 0.9)
+    img[grey] = 175.0  # a light grey surface over the print (reflectance 0.75)
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    assert edge.sum() > 200
+    whole, _ = classify_pixels(rgb, refl, cov, BoardConfig(edge_tolerance_px=1.0))
+    half, _ = classify_pixels(rgb, refl, cov, BoardConfig())
+    # the whole pixel accepts it on both sides of every edge; half a pixel, on the white side only
+    assert (whole[edge] == BOARD).mean() > 0.9
+    assert (half[edge] == BOARD).mean() < 0.65
+    # the board around, 0.3 px off, stays board but for the markers' 2 px cells (whole pixel: 98 %)
+    rest = (cov > 0.999) & ~cv2.dilate(grey.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert (half[rest] == BOARD).mean() > 0.95
+
+
+def test_close_candidate_keeps_the_print_seen_through_a_hole_open():
+    """The board seen through a handle (both print tones, explained as board) stays open; a region of
+    the same shape that matches only the white tone (cream on paper) and a bite are closed."""
+    from nerfpose.labeling.board_method import close_candidate
+
+    H, W = 80, 120
+    yy, xx = np.mgrid[0:H, 0:W]
+    dark = ((xx // 8 + yy // 8) % 2 == 0)
+    flat = np.ones((H, W), bool)
+    flat[:, ::8] = False  # the print's edges
+    flat[::8, :] = False
+    ring = ((yy - 40) ** 2 + (xx - 40) ** 2 <= 16 ** 2) & ((yy - 40) ** 2 + (xx - 40) ** 2 > 9 ** 2)
+    body = (xx >= 60) & (xx < 100) & (yy >= 15) & (yy < 65)
+    inside = (yy - 40) ** 2 + (xx - 40) ** 2 <= 9 ** 2
+    cand = ring | body
+    cand[38:42, 90:100] = False  # a bite into the body from its side
+    cand[38:42, 60:64] = False  # another, reaching the board around: closed
+    maps = {"print_dark": flat & dark, "print_light": flat & ~dark, "explained": ~cand}
+    plain = close_candidate(cand, 21)
+    assert plain[inside].all() and plain[40, 95]
+    out = close_candidate(cand, 21, print_maps=maps)
+    assert not out[inside].any()  # the hole stays open
+    assert out[40, 95] and out[40, 62]  # the bites are closed
+    # only the white tone explained in the hole: a surface matching paper by chance, closed
+    cream = dict(maps, explained=~cand & ~(inside & dark))
+    assert close_candidate(cand, 21, print_maps=cream)[inside].all()

@@ -28,7 +28,8 @@ class MaskRenderer:
         vertices: (V, 3) mm. faces: (F, 3).
         n_threads: open3d ray-casting threads (1 keeps it cheap beside other work).
         field: optional :class:`nerfpose.reconstruct.field.GridField` of the model (NeRF frame) whose
-            volumetric opacity decides the pixels along the mesh contour.
+            volumetric opacity decides the pixels along the mesh contour (read once, at the first
+            render: later changes to the field are not seen).
         obj_from_nerf: (4, 4) mm, required with ``field``. s: the sampling radius (mm) around the NeRF
             origin (OBJ-NeRF's interval), required with ``field``.
         band_px: contour half-width (pixels) rendered from the field.
@@ -76,7 +77,7 @@ class MaskRenderer:
     def render_mask(self, K: np.ndarray, cam_from_obj: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """(height, width) bool mask of the model at ``cam_from_obj`` (4, 4) mm; ``size = (width, height)``."""
         w, h = int(size[0]), int(size[1])
-        out = self._r.render(K, cam_from_obj, w, h, roi="auto", outputs=("mask",))
+        out = self._r.render(K, cam_from_obj, w, h, roi="auto", outputs=("depth", "mask"))
         mask = out.full("mask", False)
         if self.field is None or not mask.any():
             return mask

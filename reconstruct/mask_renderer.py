@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nerfpose.geometry import pixel_rays
 from nerfpose.render import MeshRenderer
 
 
@@ -90,15 +91,13 @@ class MaskRenderer:
         # opacity > 0.5 <=> optical depth > ln 2, and the optical depth only grows along the ray: rays
         # that hit the mesh are first integrated up to a little behind the hit (not through the
         # interior); only those still under ln 2 there need the rest of the ray. Same decision.
-        K = np.asarray(K, np.float64)
+        d_cam = pixel_rays(K, uu.astype(np.float64), vv.astype(np.float64))  # z = 1: distance = Z * |d|
         z = out.full("depth", 0.0)[vv, uu].astype(np.float64)
-        zf = 1.0 / np.sqrt(((uu - K[0, 2] - K[0, 1] * (vv - K[1, 2]) / K[1, 1]) / K[0, 0]) ** 2
-                           + ((vv - K[1, 2]) / K[1, 1]) ** 2 + 1)
-        t_stop = np.where(z > 0, z / zf + 4 * self.field.voxel_mm, np.inf)
-        tau = self._tau(K, cam_from_obj, uu, vv, t_stop)
+        t_stop = np.where(z > 0, z * np.linalg.norm(d_cam, axis=-1) + 4 * self.field.voxel_mm, np.inf)
+        tau = self._tau(cam_from_obj, d_cam, t_stop)
         again = np.nonzero(np.isfinite(t_stop) & (tau <= np.log(2)))[0]
         if len(again):
-            tau[again] = self._tau(K, cam_from_obj, uu[again], vv[again])
+            tau[again] = self._tau(cam_from_obj, d_cam[again])
         mask[vv, uu] = tau > np.log(2)
         return mask
 
@@ -126,18 +125,15 @@ class MaskRenderer:
         ``1 - exp(-sum sigma step)`` (without the render's transmittance cut-off, which changes the
         opacity by under 1e-3). Plain numpy: for a few hundred rays torch's per-call overhead is most
         of the time."""
-        return 1 - np.exp(-self._tau(K, cam_from_obj, us, vs))
+        d_cam = pixel_rays(K, np.asarray(us, np.float64), np.asarray(vs, np.float64))
+        return 1 - np.exp(-self._tau(cam_from_obj, d_cam))
 
-    def _tau(self, K: np.ndarray, cam_from_obj: np.ndarray, us: np.ndarray, vs: np.ndarray,
-             t_stop: np.ndarray | None = None) -> np.ndarray:
-        """Optical depth (P,) of the rays, optionally only up to distance ``t_stop`` (P,) mm along them."""
+    def _tau(self, cam_from_obj: np.ndarray, d_cam: np.ndarray, t_stop: np.ndarray | None = None) -> np.ndarray:
+        """Optical depth (P,) of the rays with camera-frame directions ``d_cam`` (P, 3), optionally only up
+        to distance ``t_stop`` (P,) mm along them."""
         g = self._grid()
-        K = np.asarray(K, np.float64)
         nerf_from_cam = np.linalg.inv(np.asarray(cam_from_obj, np.float64) @ self.obj_from_nerf)
-        us, vs = np.asarray(us, np.float64), np.asarray(vs, np.float64)
-        d = np.stack([(us - K[0, 2] - K[0, 1] * (vs - K[1, 2]) / K[1, 1]) / K[0, 0], (vs - K[1, 2]) / K[1, 1],
-                      np.ones_like(us)], -1)
-        d = (d / np.linalg.norm(d, axis=-1, keepdims=True)) @ nerf_from_cam[:3, :3].T
+        d = (d_cam / np.linalg.norm(d_cam, axis=-1, keepdims=True)) @ nerf_from_cam[:3, :3].T
         o = nerf_from_cam[:3, 3]
         inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
         t0, t1 = (g["lo"] - o) * inv, (g["hi"] - o) * inv
@@ -157,7 +153,7 @@ class MaskRenderer:
         r = 4
         step_c = r * step
         kmax = int(np.ceil(max(0.0, float((far - near).max(initial=0.0))) / step_c))
-        tau = np.zeros(len(us))
+        tau = np.zeros(len(d))
         if kmax == 0:
             return tau
         tc = near[:, None] + (np.arange(kmax, dtype=np.float32) + np.float32(0.5)) * np.float32(step_c)
@@ -195,4 +191,4 @@ class MaskRenderer:
                 row = base + (dz * n[1] + dy) * n[0]
                 raw += wy * ((1 - w1[:, 0]) * g["raw"][row] + w1[:, 0] * g["raw"][row + 1])
         sigma = np.logaddexp(np.float32(0), raw) * np.float32(step / g["ref"])
-        return np.bincount(ray, weights=sigma, minlength=len(us))
+        return np.bincount(ray, weights=sigma, minlength=len(d))

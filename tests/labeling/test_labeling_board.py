@@ -122,6 +122,20 @@ def _flat_board_frame(seed: int = 0):
     return refl, cov, pred, noise
 
 
+def _box(shape, y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
+    """(H, W) bool, True on rows y0:y1 and columns x0:x1."""
+    m = np.zeros(shape, bool)
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def _board_away_from(cov: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The fully covered board more than 4 px from ``region`` (H, W) bool."""
+    import cv2
+
+    return (cov > 0.999) & ~cv2.dilate(region.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+
+
 def test_shadow_level_separates_shadows_from_board_like_surfaces():
     """A shadow (one darkening factor over the print) is board; a cream patch over uniform white paper,
     darker than the paper but not at the frame's shadow level, is not."""
@@ -236,8 +250,7 @@ def test_chroma_test_tells_dark_green_from_black_print():
 
     refl, cov, pred, noise = _flat_board_frame(3)
     img = pred.copy()
-    patch = np.zeros(refl.shape, bool)
-    patch[80:160, 110:210] = True
+    patch = _box(refl.shape, 80, 160, 110, 210)
     img[patch] += np.array([-8.0, 12.0, -6.0])  # black print (40) -> (32, 52, 34)
     rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
     black = patch & (cv2.dilate(refl, np.ones((9, 9), np.uint8)) < 0.01)  # uniform black under the patch
@@ -247,7 +260,7 @@ def test_chroma_test_tells_dark_green_from_black_print():
     on, _ = classify_pixels(rgb, refl, cov, BoardConfig())
     assert (off[black] == BOARD).mean() > 0.9
     assert (on[black] == BOARD).mean() < 0.1
-    rest = (cov > 0.999) & ~cv2.dilate(patch.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    rest = _board_away_from(cov, patch)
     assert (on[rest] == BOARD).mean() > 0.97
 
 
@@ -262,8 +275,7 @@ def test_chroma_scale_is_the_window_spread_not_the_pixel_noise():
     refl, cov, pred, _ = _flat_board_frame()
     noise = np.random.default_rng(5).normal(0.0, 7.0, pred.shape)
     img = pred.copy()
-    patch = np.zeros(refl.shape, bool)
-    patch[90:150, 130:190] = True
+    patch = _box(refl.shape, 90, 150, 130, 190)
     img[patch] += np.array([3.0, 3.0, -9.0])
     rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
     white = patch & (cv2.erode(refl, np.ones((9, 9), np.uint8)) > 0.99)
@@ -273,7 +285,7 @@ def test_chroma_scale_is_the_window_spread_not_the_pixel_noise():
     on, _ = classify_pixels(rgb, refl, cov, BoardConfig())
     assert (loose[white] == BOARD).mean() > 0.5
     assert (on[white] == BOARD).mean() < 0.1
-    rest = (cov > 0.999) & ~cv2.dilate(patch.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    rest = _board_away_from(cov, patch)
     assert (on[rest] == BOARD).mean() > 0.97
 
 
@@ -285,8 +297,7 @@ def test_photometric_fit_ignores_a_coloured_surface_that_matches_the_print():
 
     refl, cov, pred, noise = _flat_board_frame(1)
     img = pred.copy()
-    patch = np.zeros(refl.shape, bool)
-    patch[70:170, 30:130] = True
+    patch = _box(refl.shape, 70, 170, 30, 130)
     dark = patch & (refl < 0.1)
     img[dark] += np.array([-6.0, 10.0, -12.0])  # black print 40 -> (34, 50, 28)
     rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
@@ -325,8 +336,7 @@ def test_reflectance_envelope_is_half_a_pixel():
     T = look_at(np.array([w / 2 + 5.0, h / 2 + 3.0, -300.0]), np.array([w / 2, h / 2, 0.0]), up=np.array([0, -1.0, 0]))
     r_true, _ = predict_board(spec, K, T, 320, 240)
     img = 40.0 + 180.0 * np.repeat(r_true[..., None], 3, axis=-1)
-    grey = np.zeros(refl.shape, bool)
-    grey[90:150, 130:190] = True
+    grey = _box(refl.shape, 90, 150, 130, 190)
     edge = grey & (cv2.dilate(refl, np.ones((3, 3), np.uint8)) - cv2.erode(refl, np.ones((3, 3), np.uint8)) > 0.9)
     img[grey] = 175.0  # a light grey surface over the print (reflectance 0.75)
     rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
@@ -337,7 +347,7 @@ def test_reflectance_envelope_is_half_a_pixel():
     assert (whole[edge] == BOARD).mean() > 0.9
     assert (half[edge] == BOARD).mean() < 0.65
     # the board around, 0.3 px off, stays board but for the markers' 2 px cells (whole pixel: 98 %)
-    rest = (cov > 0.999) & ~cv2.dilate(grey.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    rest = _board_away_from(cov, grey)
     assert (half[rest] == BOARD).mean() > 0.95
 
 

@@ -52,9 +52,9 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
         gt = load_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png")
         m = res.masks[i]
         ious.append(mask_iou(m, gt))
-        boxerr.append(float(np.max(np.abs(np.array(mask_box(m)) - np.array(mask_box(gt))))))
+        (x, y, w, h), (gx, gy, gw, gh) = box, gbox = mask_box(m), mask_box(gt)
+        boxerr.append(float(np.max(np.abs(np.array(box) - np.array(gbox)))))
         # signed error of each edge (left, top, right, bottom; + = the mask reaches right / down of GT)
-        (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
         edges = np.array([x - gx, y - gy, x + w - gx - gw, y + h - gy - gh], float)
         k = int(np.argmax(np.abs(edges)))
         if abs(edges[k]) > abs(worst[0]):

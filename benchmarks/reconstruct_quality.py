@@ -13,6 +13,7 @@ Also: the centre ablation (initial object centre 20 mm off) and the frame-rule c
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/reconstruct_quality.py [--objects blob box ...] [--iters N]
         [--threads 2] [--quick] [--lego] [--no-ablation] [--no-frame-check] [--work DIR]
+        [--set surface_at=0.7 ...]   (ReconstructConfig overrides, e.g. the surface stage)
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def heldout_metrics(rec, board_from_nerf: np.ndarray, scene, use_rgb: bool = Tru
     out = {k: [] for k in ("iou", "psnr_mean", "psnr_interp", "psnr_fit", "psnr_fit_inner")}
     W, H = scene.size
     app = rec.appearance
-    ss = rec.cfg.pixel_samples
+    ss = rec.pixel_samples
     for i in range(len(scene.im_ids)):
         cam_from_nerf = scene.cam_from_world[i] @ board_from_nerf
         bg = background_estimate(scene.rgb[i], scene.mask[i]) if rec.cfg.background and use_rgb else None

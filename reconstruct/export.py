@@ -158,8 +158,9 @@ def _marching_cubes(sd: np.ndarray, solid: np.ndarray, level: float, lo: np.ndar
     """Mesh (vertices (V, 3) NeRF mm, faces (F, 3), outward winding) of the cleaned solid at ``level``."""
     from skimage.measure import marching_cubes
 
-    f = np.where(solid, np.maximum(sd, level * 1.001), np.minimum(sd, level * 0.999))
-    f = np.pad(f, 1, constant_values=0.0)
+    eps = 1e-3 * max(abs(level), 1e-3)
+    f = np.where(solid, np.maximum(sd, level + eps), np.minimum(sd, level - eps))
+    f = np.pad(f, 1, constant_values=0.0 if level > 0 else level - 1.0)  # outside
     verts, faces, _, _ = marching_cubes(f, level=level)
     v_nerf = lo + (verts[:, ::-1] - 1.0) * vox  # (z, y, x) index -> (x, y, z) mm
     a, b, c = (v_nerf[faces[:, i]] for i in range(3))
@@ -294,6 +295,79 @@ def calibrate_level(field: GridField, views: MaskViews, candidates=LEVEL_CANDIDA
                   "xor": [float(e) for e in xor]}
 
 
+def _floor_fn(board_from_nerf: np.ndarray, floor_z_mm: float | None):
+    """Points (N, 3) NeRF mm -> the same with those below the board plane ``floor_z_mm`` moved onto it."""
+    R, t = board_from_nerf[:3, :3], board_from_nerf[:3, 3]
+
+    def floor(p_nerf: np.ndarray) -> np.ndarray:
+        if floor_z_mm is None:
+            return p_nerf
+        pb = p_nerf @ R.T + t
+        pb[:, 2] = np.minimum(pb[:, 2], floor_z_mm)
+        return (pb - t) @ R
+
+    return floor
+
+
+def signed_distance_grid(v_nerf: np.ndarray, faces: np.ndarray, solid: np.ndarray, lo: np.ndarray, vox: float,
+                         band_vox: float = 4.0) -> np.ndarray:
+    """Signed distance (nz, ny, nx) mm, positive outside, of the voxel centres to a closed mesh.
+
+    Within ``band_vox`` voxels of the surface: the inverse-distance-weighted mean of the distances to
+    the tangent planes of the 4 nearest mesh vertices (their area-weighted outward normals; exact on
+    a plane, and the vertices of a marching-cubes mesh lie on the surface at about half a voxel's
+    spacing); farther out the Euclidean distance transform of ``solid`` (the voxels inside the mesh),
+    clipped to ``band_vox`` voxels. A few tenths of a second where an exact point-to-triangle query
+    of a million voxel centres takes tens of seconds."""
+    import trimesh
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    d_in = ndimage.distance_transform_edt(solid) * vox
+    d_out = ndimage.distance_transform_edt(~solid) * vox
+    sdf = np.where(solid, 0.5 * vox - d_in, d_out - 0.5 * vox)
+    band = np.abs(sdf) < band_vox * vox
+    zyx = np.argwhere(band)
+    pts = lo + zyx[:, ::-1] * vox
+    nrm = np.asarray(trimesh.Trimesh(v_nerf, faces, process=False).vertex_normals)
+    dist, idx = cKDTree(v_nerf).query(pts, k=4)
+    w = 1.0 / (dist + 1e-3 * vox)
+    plane = np.einsum("pkc,pkc->pk", pts[:, None, :] - v_nerf[idx], nrm[idx])
+    sdf[band] = (w * plane).sum(1) / w.sum(1)
+    return np.clip(sdf, -band_vox * vox, band_vox * vox)
+
+
+@torch.no_grad()
+def surface_mesh(field: GridField, board_from_nerf: np.ndarray, level_alpha: float | None = 0.25,
+                 views: MaskViews | None = None, floor_z_mm: float | None = None, close_vox: int = CLOSE_VOX
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """The field's cleaned surface: (vertices (V, 3) NeRF mm, faces (F, 3) outward, solid voxels
+    (nz, ny, nx) bool, {"surface_level_alpha" | "surface_level_sdf_mm", "surface_level_search"}).
+
+    A density field: marching cubes at ``level_alpha`` (with ``views``, :func:`calibrate_level`'s).
+    A signed-distance field (``field.is_sdf``): at ``sdf = 0`` (its surface was fitted to the images
+    and masks directly; no level to choose). See :func:`extract_model` for ``floor_z_mm``/``close_vox``."""
+    from scipy import ndimage
+
+    vox = field.voxel_mm
+    lo = field.lo.cpu().numpy().astype(np.float64)
+    info: dict = {}
+    if field.is_sdf:
+        sd = -field.values[:, 0].detach().view(field.shape).cpu().numpy().astype(np.float64)  # > 0 inside
+        solid = ndimage.binary_fill_holes(_largest_component(sd > 0))
+        level, info["surface_level_sdf_mm"] = 0.0, 0.0
+    else:
+        if views is not None:
+            level_alpha, info["surface_level_search"] = calibrate_level(field, views, close_vox=close_vox)
+        sd, solid = solid_grid(field, level_alpha, close_vox=close_vox, views=views)
+        level = -np.log1p(-level_alpha)
+        info["surface_level_alpha"] = float(level_alpha)
+    if not solid.any():
+        raise RuntimeError("the reconstruction is empty (no voxel above the surface level)")
+    v_nerf, faces = _marching_cubes(sd, solid, level, lo, vox)
+    return _floor_fn(board_from_nerf, floor_z_mm)(v_nerf), faces, solid, info
+
+
 @torch.no_grad()
 def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: float | None = 0.25,
                   shading: Shading | None = None, views: MaskViews | None = None,
@@ -309,25 +383,11 @@ def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: fl
     into the table). Its underside is never observed (the field's box ends a little below the plane,
     and marching cubes closes the solid up to a voxel beyond), so mesh vertices and solid voxels
     below the plane are moved onto it."""
-    level_info = {}
-    if views is not None:
-        level_alpha, level_info = calibrate_level(field, views, close_vox=close_vox)
-    sd, solid = solid_grid(field, level_alpha, close_vox=close_vox, views=views)
-    if not solid.any():
-        raise RuntimeError("the reconstruction is empty (no voxel above the surface level)")
+    v_nerf, faces, solid, level_info = surface_mesh(field, board_from_nerf, level_alpha, views, floor_z_mm, close_vox)
     vox = field.voxel_mm
     lo = field.lo.cpu().numpy().astype(np.float64)
-    v_nerf, faces = _marching_cubes(sd, solid, -np.log1p(-level_alpha), lo, vox)
     R, t = board_from_nerf[:3, :3], board_from_nerf[:3, 3]
-
-    def floor(p_nerf: np.ndarray) -> np.ndarray:
-        if floor_z_mm is None:
-            return p_nerf
-        pb = p_nerf @ R.T + t
-        pb[:, 2] = np.minimum(pb[:, 2], floor_z_mm)
-        return (pb - t) @ R
-
-    v_nerf = floor(v_nerf)
+    floor = _floor_fn(board_from_nerf, floor_z_mm)
     pts = torch.as_tensor(v_nerf, dtype=torch.float32, device=field.lo.device)
     _, col = field.query(pts)
     if shading is not None:
@@ -338,9 +398,7 @@ def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: fl
     zyx = np.argwhere(solid)
     solid_nerf = floor(lo + zyx[:, ::-1] * vox)
     board_from_obj, info = canonical_frame(solid_nerf @ R.T + t, v_nerf @ R.T + t, cell_mm=vox)
-    info["surface_level_alpha"] = float(level_alpha)
-    if level_info:
-        info["surface_level_search"] = level_info
+    info.update(level_info)
     obj_from_nerf = np.linalg.inv(board_from_obj) @ board_from_nerf
     v_obj = v_nerf @ obj_from_nerf[:3, :3].T + obj_from_nerf[:3, 3]
     mn, mx = v_obj.min(0), v_obj.max(0)

@@ -147,10 +147,16 @@ class GridField(torch.nn.Module):
         lo, hi: (3,) box corners, mm (``hi`` as returned by :func:`grid_shape`).
         shape: (nz, ny, nx) voxels.
         sigma_ref_mm: density unit: ``sigma = softplus(raw) / sigma_ref_mm``.
+        sdf_beta_mm: when set, channel 0 is a signed distance (mm, positive outside) and the density
+            is VolSDF's ``sigma = Psi_beta(-sdf) / beta`` (``Psi_beta`` the CDF of a zero-mean Laplace
+            distribution of scale ``beta``): a surface at ``sdf = 0`` whose sharpness is ``beta``, used
+            by the surface stage of the fit (``ReconstructConfig.surface_at``).
     """
 
-    def __init__(self, lo, hi, shape: tuple[int, int, int], sigma_ref_mm: float, colour_upsample: int = 1) -> None:
+    def __init__(self, lo, hi, shape: tuple[int, int, int], sigma_ref_mm: float, colour_upsample: int = 1,
+                 sdf_beta_mm: float | None = None) -> None:
         super().__init__()
+        self.sdf_beta_mm = None if sdf_beta_mm is None else float(sdf_beta_mm)
         self.register_buffer("lo", torch.as_tensor(np.asarray(lo), dtype=torch.float32))
         self.register_buffer("hi", torch.as_tensor(np.asarray(hi), dtype=torch.float32))
         self.sigma_ref_mm = float(sigma_ref_mm)
@@ -186,6 +192,73 @@ class GridField(torch.nn.Module):
                             torch.tensor([cx - 1, cy - 1, cz - 1], device=pts.device, dtype=torch.int32))
         flat = (ijk[..., 2] * cy + ijk[..., 1]) * cx + ijk[..., 0]
         return inside & self.occ_coarse.view(-1)[flat.long()]
+
+    # ---- density
+    @property
+    def is_sdf(self) -> bool:
+        """Channel 0 is a signed distance (see ``sdf_beta_mm``)."""
+        return self.sdf_beta_mm is not None
+
+    def density(self, raw: torch.Tensor) -> torch.Tensor:
+        """Density (1/mm) of channel-0 values ``raw`` (...): ``softplus(raw) / sigma_ref_mm``, or VolSDF's
+        Laplace-CDF density of the signed distance with ``sdf_beta_mm``."""
+        if self.sdf_beta_mm is None:
+            return F.softplus(raw) / self.sigma_ref_mm
+        b = self.sdf_beta_mm
+        x = raw / b  # > 0 outside
+        return torch.where(x >= 0, 0.5 * torch.exp(-x.clamp_min(0)), 1 - 0.5 * torch.exp(x.clamp_max(0))) / b
+
+    def sdf(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Channel 0 (the signed distance of a signed-distance field, mm) at points (P, 3), trilinear, and
+        its gradient (P, 3) (the trilinear interpolant's, from the same 8 corners)."""
+        nz, ny, nx = self._shape
+        vox = self.voxel_mm
+        n = torch.tensor([nx, ny, nz], device=pts.device, dtype=pts.dtype)
+        f = torch.minimum(((pts - self.lo) / vox).clamp(min=0), n - 1.0001)
+        i0 = torch.floor(f)
+        t = f - i0
+        i0 = i0.long()
+        base = (i0[:, 2] * ny + i0[:, 1]) * nx + i0[:, 0]
+        off = torch.tensor([(dz * ny + dy) * nx + dx for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
+                           device=pts.device)
+        idx = base[:, None] + off
+        if torch.is_grad_enabled() and self.values.requires_grad:
+            c = self.gather(idx)[..., 0]
+        else:
+            c = self.values[:, 0][idx]
+        c = c.view(-1, 2, 2, 2)  # [dz, dy, dx]
+        tx, ty, tz = t[:, 0, None, None], t[:, 1, None], t[:, 2]
+        cx = c[..., 0] + (c[..., 1] - c[..., 0]) * tx  # (P, 2, 2) [dz, dy]
+        dx = c[..., 1] - c[..., 0]
+        cy = cx[..., 0] + (cx[..., 1] - cx[..., 0]) * ty  # (P, 2) [dz]
+        dxy = dx[..., 0] + (dx[..., 1] - dx[..., 0]) * ty
+        dyz = cx[..., 1] - cx[..., 0]
+        val = cy[:, 0] + (cy[:, 1] - cy[:, 0]) * tz
+        grad = torch.stack([dxy[:, 0] + (dxy[:, 1] - dxy[:, 0]) * tz, dyz[:, 0] + (dyz[:, 1] - dyz[:, 0]) * tz,
+                            cy[:, 1] - cy[:, 0]], -1) / vox
+        return val, grad
+
+    def section_depth(self, pts: torch.Tensor, d: torch.Tensor, step: float) -> torch.Tensor:
+        """Optical depth (P,) of the ray sections of length ``step`` centred on samples ``pts`` (P, 3) along
+        unit directions ``d`` (P, 3) of a signed-distance field: NeuS's unbiased discrete opacity
+        ``alpha = max(0, (Phi(f_a) - Phi(f_b)) / Phi(f_a))`` with ``Phi = sigmoid(f / beta)`` and ``f_a``,
+        ``f_b`` the distances at the section's ends (from the distance and its gradient at the sample),
+        as ``-log(1 - alpha)``. A ray that passes the surface at distance ``f_min`` without entering gets
+        opacity ``1 - Phi(f_min) / Phi(f_start)``: 0.5 where it touches it, whatever the curvature
+        (VolSDF's Laplace density puts that contour 2-3 ``beta`` outside a curved surface, a grazing
+        chord being long)."""
+        b = self.sdf_beta_mm
+        f, g = self.sdf(pts)
+        h = 0.5 * step * (g * d).sum(-1)
+        return (F.logsigmoid((f - h) / b) - F.logsigmoid((f + h) / b)).clamp_min(0)
+
+    @property
+    def sample_step_mm(self) -> float:
+        """Default distance between samples along a ray: half a voxel; a quarter for a signed-distance
+        field (NeuS's section opacities integrate the surface exactly whatever the step, since the
+        transmittance telescopes to ``Phi(f_end) / Phi(f_start)``; the step only sets where along the ray
+        the colour is read, here to within an eighth of a voxel)."""
+        return 0.5 * self.voxel_mm if self.sdf_beta_mm is None else 0.25 * self.voxel_mm
 
     # ---- geometry of the grid
     @property
@@ -247,7 +320,7 @@ class GridField(torch.nn.Module):
             v = (self.gather(idx)[..., 0] * w).sum(1)[:, None]
         else:  # density only, no gradient: gather one channel
             v = (self.values[:, 0][idx] * w).sum(1)[:, None]
-        sigma = F.softplus(v[:, 0]) / self.sigma_ref_mm
+        sigma = self.density(v[:, 0])
         inside = (pts >= self.lo).all(-1) & (pts <= self.hi).all(-1)
         sigma = torch.where(inside, sigma, torch.zeros_like(sigma))
         if not rgb:
@@ -322,7 +395,7 @@ class GridField(torch.nn.Module):
     @torch.no_grad()
     def sigma_grid(self) -> torch.Tensor:
         """Density (nz, ny, nx) 1/mm at the voxel centres."""
-        return F.softplus(self.values[:, 0]).view(self._shape) / self.sigma_ref_mm
+        return self.density(self.values[:, 0]).view(self._shape)
 
     @torch.no_grad()
     def update_occupancy(self, alpha_thr: float = 1e-3, dilate: int = 1, interior: int = 2) -> float:
@@ -348,13 +421,14 @@ class GridField(torch.nn.Module):
         """A new field over the box ``[lo, hi]`` with ``shape`` voxels, trilinear from this one (with
         ``colour_upsample``, default this field's, for its colour grid)."""
         k = self.colour_upsample if colour_upsample is None else colour_upsample
-        new = GridField(lo, hi, shape, self.sigma_ref_mm, k).to(self.lo.device)
+        new = GridField(lo, hi, shape, self.sigma_ref_mm, k, self.sdf_beta_mm).to(self.lo.device)
         pts = new.centres().view(-1, 3)
         g = self._normalise(pts).view(1, 1, 1, -1, 3)
         v = F.grid_sample(self.grid, g, mode="bilinear", padding_mode="border", align_corners=True)
         v = v.view(4, -1).T.clone()
         inside = ((pts >= self.lo) & (pts <= self.hi)).all(-1)
-        v[:, 0] = torch.where(inside, v[:, 0], torch.full_like(v[:, 0], -10.0))
+        empty = 4 * self.voxel_mm if self.is_sdf else -10.0  # outside the old box: empty space
+        v[:, 0] = torch.where(inside, v[:, 0], torch.full_like(v[:, 0], empty))
         new.values.data.copy_(v)
         if new.colour is not None:
             cpts = new.centres(colour=True).view(-1, 3)
@@ -386,7 +460,8 @@ def field_from_weights(weights: dict, device: str | torch.device = "cpu") -> Gri
     """The field saved by ``nerfpose reconstruct`` (``OUT/nerf/obj_XXXXXX.pt``, read with
     ``torch.load(..., weights_only=True)``), with its occupancy and normals recomputed."""
     f = GridField(weights["lo"].cpu().numpy(), weights["hi"].cpu().numpy(), tuple(int(n) for n in weights["shape"]),
-                  float(weights["sigma_ref_mm"]), colour_upsample=int(weights.get("colour_upsample", 1)))
+                  float(weights["sigma_ref_mm"]), colour_upsample=int(weights.get("colour_upsample", 1)),
+                  sdf_beta_mm=weights.get("sdf_beta_mm"))
     with torch.no_grad():
         f.values.copy_(weights["values"])
         if f.colour is not None:

@@ -30,7 +30,8 @@ class MaskRenderer:
         n_threads: open3d ray-casting threads (1 keeps it cheap beside other work).
         field: optional :class:`nerfpose.reconstruct.field.GridField` of the model (NeRF frame) whose
             volumetric opacity decides the pixels along the mesh contour (read once, at the first
-            render: later changes to the field are not seen).
+            render: later changes to the field are not seen). A signed-distance field (the surface stage's)
+            is not read: its mesh is its silhouette.
         obj_from_nerf: (4, 4) mm, required with ``field``. s: the sampling radius (mm) around the NeRF
             origin (OBJ-NeRF's interval), required with ``field``.
         band_px: contour half-width (pixels) rendered from the field.
@@ -39,7 +40,9 @@ class MaskRenderer:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, n_threads: int = 1, field=None,
                  obj_from_nerf: np.ndarray | None = None, s: float | None = None, band_px: int = 1) -> None:
         self._r = MeshRenderer(vertices, faces, n_threads=n_threads)
-        self.field = field
+        # A signed-distance field's silhouette is its mesh's (the density is a sharp step at sdf = 0,
+        # ``beta`` of a tenth of a voxel): no band is needed.
+        self.field = None if field is not None and getattr(field, "is_sdf", False) else field
         if field is not None and (obj_from_nerf is None or s is None):
             raise ValueError("a field needs its obj_from_nerf and sampling radius s")
         self.obj_from_nerf = None if obj_from_nerf is None else np.asarray(obj_from_nerf, np.float64)

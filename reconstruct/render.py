@@ -117,11 +117,17 @@ def _packed(o, d, near, far, field: GridField, step: float, generator, t_cut: fl
     if t_cut > 0 and len(t):
         with torch.no_grad():
             pts = o.detach()[ray] + t[:, None] * d.detach()[ray]
-            sigma, _ = field.query(pts, rgb=False)
-            tau = _segment_excl_cumsum(sigma * step, ray)
+            tau = _segment_excl_cumsum(_depths(field, pts, d.detach()[ray], step), ray)
             keep = tau < -np.log(t_cut)
             ray, t = ray[keep], t[keep]
     return ray, t
+
+
+def _depths(field: GridField, pts: torch.Tensor, d: torch.Tensor, step: float) -> torch.Tensor:
+    """Optical depth (S,) of the samples' ray sections (no gradient; see ``GridField.section_depth``)."""
+    if field.is_sdf:
+        return field.section_depth(pts, d, step)
+    return field.query(pts, rgb=False)[0] * step
 
 
 def _scale_grad(x: torch.Tensor, k: float) -> torch.Tensor:
@@ -152,7 +158,7 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     ray, t = _packed(o, d, near, far, field, step, generator, t_cut)
     pts = o[ray] + t[:, None] * d[ray]
     sigma, col = field.query(pts, rgb=rgb)
-    sd = sigma * step
+    sd = field.section_depth(pts, d[ray], step) if field.is_sdf else sigma * step
     trans = torch.exp(-_segment_excl_cumsum(sd, ray))
     w = trans * (1 - torch.exp(-sd))
     zeros = torch.zeros(R, dtype=w.dtype, device=w.device)
@@ -191,7 +197,7 @@ def ray_samples(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     ray, t = _packed(o, d, near, far, field, step, None, t_cut)
     pts = o[ray] + t[:, None] * d[ray]
     sigma, col = field.query(pts)
-    sd = sigma * step
+    sd = field.section_depth(pts, d[ray], step) if field.is_sdf else sigma * step
     w = torch.exp(-_segment_excl_cumsum(sd, ray)) * (1 - torch.exp(-sd))
     return ray, w, col, field.query_normals(pts)
 
@@ -256,7 +262,7 @@ def render_image(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray, wid
     """
     from nerfpose.render import box_corners, projected_box
 
-    step = step or 0.5 * field.voxel_mm
+    step = step or field.sample_step_mm
     out = {"rgb": np.zeros((height, width, 3), np.float32), "mask": np.zeros((height, width), np.float32),
            "xyz": np.zeros((height, width, 3), np.float32), "depth": np.zeros((height, width), np.float32)}
     if roi is None:
@@ -316,7 +322,7 @@ def fit_view_shading(field: GridField, K: np.ndarray, cam_from_nerf: np.ndarray,
     """
     from nerfpose.reconstruct.appearance import fit_shading
 
-    step = step or 0.5 * field.voxel_mm
+    step = step or field.sample_step_mm
     offs = subpixel_offsets(1, pixel_samples).numpy()
     us = (pixels[:, 0, None].astype(np.float64) + offs[None, :, 0]).ravel()
     vs = (pixels[:, 1, None].astype(np.float64) + offs[None, :, 1]).ravel()

@@ -235,6 +235,8 @@ def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: in
                "obj_from_nerf": torch.as_tensor(model.obj_from_nerf), "P0": torch.as_tensor(P0),
                "reference_im_id": int(rec.scene.im_ids[0]), "cfg": rec.cfg.to_dict(),
                "train_im_ids": torch.as_tensor(rec.scene.im_ids), "colour_upsample": f.colour_upsample}
+    if f.is_sdf:
+        weights["sdf_beta_mm"] = f.sdf_beta_mm
     if f.colour is not None:
         weights["colour"] = f.colour.detach().cpu()
     if rec.appearance is not None:

@@ -132,6 +132,33 @@ class ReconstructConfig:
     points into the table). None: no clip (objects not resting on the world plane)."""
     centre_offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Added to the initial object centre (world mm): the centre ablation."""
+    surface_at: float | None = None
+    """Fraction of ``iters`` at which the density becomes a surface (None, the default: never; 0.7 is the
+    setting measured below): its calibrated level
+    set (the mesh the export would extract) turns into a signed-distance field with VolSDF's density
+    (``GridField(sdf_beta_mm=...)``), a ``surface_colour_upsample`` times finer colour grid and the
+    per-frame appearance kept, and the remaining steps move that surface and its colours with the
+    colour and mask losses at full colour gradient, ``surface_pixel_samples`` rays per pixel (P0 fixed).
+    A volume density blends each pixel's colour over a depth range, so the texture is registered across
+    views only as well as that blur allows, and its level set (the mesh) sits where the masks put it,
+    a few tenths of a millimetre off the true surface in places (measured on blob: mean |error| 0.25 mm,
+    p90 0.57 mm); baking the colour onto that mesh gives 25.8 dB held-out where the GT mesh gives 30.0.
+    The sharp surface lets the colour loss place the geometry. Measured (blob, from the 1000-step density
+    fit, 300 surface steps, 9 held-out views, test-time shading fit): masked PSNR 28.2 dB, IoU 0.994;
+    cylinder 27.0 dB. Off by default until the other objects are measured; the stage costs about as much
+    wall time as the density stages (4096 rays of ~23 samples per step)."""
+    surface_beta: tuple[float, float] = (0.33, 0.11)
+    """VolSDF sharpness ``beta`` at the start and at the end of the surface stage (geometric in between),
+    in voxels of the last grid (samples every quarter voxel: ``GridField.sample_step_mm``)."""
+    surface_colour_upsample: int = 2
+    """The surface stage's colour grid voxels are this many times smaller than the density grid's."""
+    surface_pixel_samples: int = 4
+    """Rays per pixel in the surface stage (and in renders of the surface): a sharp surface with a fine
+    texture must be integrated over the pixel's area as the camera does."""
+    surface_lr: float = 0.011
+    """Adam step of the signed distance in the surface stage, in voxels (decays tenfold over the stage)."""
+    surface_lr_colour: float = 0.3
+    """Adam step of the surface stage's colour logits (decays tenfold over the stage)."""
     surface_views: int = 36
     """Views (evenly spaced) whose masks calibrate the mesh's surface level (0: fixed alpha 0.25)."""
     seed: int = 0
@@ -155,6 +182,15 @@ class ReconstructConfig:
         if k < 1 or k * k != self.pixel_samples:
             raise InputError(f"pixel_samples must be a square number (1, 4, 9, ...), got {self.pixel_samples}",
                              field="pixel_samples")
+        if self.surface_at is not None:
+            k = int(round(self.surface_pixel_samples ** 0.5))
+            if k < 1 or k * k != self.surface_pixel_samples:
+                raise InputError(f"surface_pixel_samples must be a square number, got {self.surface_pixel_samples}",
+                                 field="surface_pixel_samples")
+            last = self.stage_at[len(self.grid) - 1] if len(self.stage_at) >= len(self.grid) else 0.0
+            if not last < self.surface_at:
+                raise InputError(f"surface_at ({self.surface_at}) must come after the last grid stage ({last})",
+                                 field="surface_at")
         if self.appearance not in ("lambert", "none"):
             raise InputError(f"appearance must be 'lambert' or 'none', got {self.appearance!r}", field="appearance")
 
@@ -435,30 +471,46 @@ class Reconstructor:
         st = self.stage_iters()
         while self.stage + 1 < len(st) and self.it >= st[self.stage + 1]:
             self._advance_stage()
+        s_at = self.surface_iter()
+        if s_at is not None and self.it >= s_at and not self.field.is_sdf:
+            self._to_surface()
+        surface = self.field.is_sdf
+        frac = self.it / max(1, cfg.iters)
+        decay = cfg.lr_final_ratio ** frac
+        if surface:
+            fs = (self.it - s_at) / max(1, cfg.iters - s_at)
+            b0, b1 = cfg.surface_beta
+            self.field.sdf_beta_mm = self.field.voxel_mm * b0 * (b1 / b0) ** fs
+            self.opt.lr = cfg.surface_lr * self.field.voxel_mm * 0.1 ** fs
+            if self.opt_c is not None:
+                self.opt_c.lr = cfg.surface_lr_colour * 0.1 ** fs
+        else:
+            self.opt.lr = cfg.lr * decay
+            if self.opt_c is not None:
+                self.opt_c.lr = cfg.lr * decay
         if self.it > 0 and self.it % cfg.occ_every == 0:
             self.field.update_occupancy()
             if self.appearance is not None:
                 self.field.update_normals()
-        frac = self.it / max(1, cfg.iters)
-        decay = cfg.lr_final_ratio ** frac
-        self.opt.lr = cfg.lr * decay
-        if self.opt_c is not None:
-            self.opt_c.lr = cfg.lr * decay
         self.field.clear_grads()
         if self.appearance is not None:
             for g in self.opt_app.param_groups:
                 g["lr"] = cfg.lr_app * decay
-        ss = cfg.pixel_samples
-        idx = torch.randint(len(self.pool_frame), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)
+        ss = self.pixel_samples
+        if surface:  # pixels near the masks only: the surface moves by tenths of a millimetre
+            near = self._near_mask_pool()
+            idx = near[torch.randint(len(near), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)]
+        else:
+            idx = torch.randint(len(self.pool_frame), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)
         frame = self.pool_frame[idx]
         uv = self.pool_uv[idx].repeat_interleave(ss, 0) + subpixel_offsets(len(idx), ss, self.gen, self.device)
         o, d = self._rays(frame.repeat_interleave(ss, 0), uv)
         near, far = sample_interval(o.detach(), d.detach(), self.field, o.detach().norm(dim=-1), self.s)
-        step = cfg.step_ratio * self.field.voxel_mm
+        step = self.field.sample_step_mm if surface else cfg.step_ratio * self.field.voxel_mm
         bg = self.pool_bg[idx].float() / 255.0 if self.pool_bg is not None else None
         b = render_rays(self.field, o, d, near, far, step, generator=self.gen, t_cut=cfg.t_cut,
-                        rgb_geometry_grad=cfg.rgb_geometry_grad, shading=self.shading(frame), group=ss,
-                        background=bg)
+                        rgb_geometry_grad=1.0 if surface else cfg.rgb_geometry_grad, shading=self.shading(frame),
+                        group=ss, background=bg)
         m = self.pool_mask[idx].float()
         c = self.pool_rgb[idx].float() / 255.0
         se = ((b.rgb - c) ** 2).mean(-1)
@@ -484,7 +536,8 @@ class Reconstructor:
                 self.opt_c.step(got)
         if self.appearance is not None:
             self.opt_app.step()
-        self._pose_step(decay)
+        if not surface:  # the surface stage keeps P0 (and so the frame of the surface) fixed
+            self._pose_step(decay)
         self.it += 1
         with torch.no_grad():
             nm = m.sum().clamp_min(1)
@@ -495,6 +548,54 @@ class Reconstructor:
             cpx = float((cerr * self._K[:, 0, 0]).mean())
         return StepStats(self.it, float(loss.detach()), -10 * math.log10(max(mse, 1e-10)), iou, cpx,
                          b.n_samples / (len(idx) * ss), int(np.prod(self.field.shape)))
+
+    @property
+    def pixel_samples(self) -> int:
+        """Rays per pixel of the current field's renders (the surface stage's once the field is a surface)."""
+        return self.cfg.surface_pixel_samples if self.field.is_sdf else self.cfg.pixel_samples
+
+    def surface_iter(self) -> int | None:
+        """The iteration at which the surface stage starts (None: no surface stage)."""
+        a = self.cfg.surface_at
+        return None if a is None else int(round(a * self.cfg.iters))
+
+    def _near_mask_pool(self, radius_px: int = 4) -> torch.Tensor:
+        """Indices (M,) of the pool's pixels within ``radius_px`` of their view's mask."""
+        if getattr(self, "_near_pool", None) is None:
+            import cv2
+
+            k = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
+            near = np.stack([cv2.dilate(m.astype(np.uint8), k) > 0 for m in self.scene.mask])
+            fr, uv = self.pool_frame.cpu().numpy(), self.pool_uv.cpu().numpy().astype(np.int64)
+            keep = near[fr, uv[:, 1], uv[:, 0]]
+            self._near_pool = torch.as_tensor(np.nonzero(keep)[0], device=self.device)
+        return self._near_pool
+
+    @torch.no_grad()
+    def _to_surface(self) -> None:
+        """Turn the density field into a signed-distance field (see ``ReconstructConfig.surface_at``)."""
+        from nerfpose.reconstruct.export import signed_distance_grid, surface_mesh
+
+        cfg, f = self.cfg, self.field
+        floor = 0.0 if cfg.board_clip_mm is not None else None
+        v, faces, solid, _ = surface_mesh(f, self.world_from_nerf(), views=self.mask_views(), floor_z_mm=floor)
+        lo = f.lo.cpu().numpy().astype(np.float64)
+        new = f.resampled(lo, f.hi.cpu().numpy().astype(np.float64), f.shape, colour_upsample=cfg.surface_colour_upsample)
+        if floor is not None:  # the mesh's underside is the board plane: voxels below it are outside
+            zyx = np.argwhere(solid)
+            p = lo + zyx[:, ::-1] * f.voxel_mm
+            wfn = self.world_from_nerf()
+            below = (p @ wfn[:3, :3].T + wfn[:3, 3])[:, 2] > floor
+            solid[tuple(zyx[below].T)] = False
+        sdf = signed_distance_grid(v, faces, solid, lo, f.voxel_mm)
+        new.values[:, 0] = torch.as_tensor(sdf.reshape(-1), dtype=new.values.dtype, device=new.values.device)
+        new.sdf_beta_mm = cfg.surface_beta[0] * f.voxel_mm
+        new.update_occupancy()
+        if self.appearance is not None:
+            new.update_normals()
+        self.field = new
+        self._make_optimisers()
+        log.debug("surface stage: %d vertices, beta %.3f mm", len(v), new.sdf_beta_mm)
 
     def tv_loss(self) -> torch.Tensor:
         """The weighted total variation of the logits over random occupied voxels (see ``w_tv``)."""
@@ -551,7 +652,8 @@ class Reconstructor:
             "it": self.it, "stage": self.stage, "cfg": self.cfg.to_dict(),
             "im_ids": torch.as_tensor(self.scene.im_ids),
             "values": f.values.detach().clone(), "shape": list(f.shape), "lo": f.lo.clone(), "hi": f.hi.clone(), "occ": f.occ.clone(),
-            "sigma_ref_mm": f.sigma_ref_mm,
+            "sigma_ref_mm": f.sigma_ref_mm, "colour_upsample": f.colour_upsample,
+            **({"sdf_beta_mm": f.sdf_beta_mm} if f.is_sdf else {}),
             **({"colour": f.colour.detach().clone(), "opt_c": self.opt_c.state_dict()} if f.colour is not None else {}),
             "pose_init": self.pose.init.clone(), "pose_xi": self.pose.xi.detach().clone(),
             "t_scale": self.pose.t_scale.clone(), "s": self.s, "radius_mm": self.radius_mm,
@@ -574,7 +676,8 @@ class Reconstructor:
         self.it, self.stage, self.s, self.radius_mm = int(sd["it"]), int(sd["stage"]), float(sd["s"]), float(sd["radius_mm"])
         dev = self.device
         self.field = GridField(sd["lo"].cpu().numpy(), sd["hi"].cpu().numpy(), tuple(sd["shape"]),
-                               float(sd["sigma_ref_mm"]), colour_upsample=self.cfg.colour_upsample).to(dev)
+                               float(sd["sigma_ref_mm"]), colour_upsample=int(sd.get("colour_upsample", self.cfg.colour_upsample)),
+                               sdf_beta_mm=sd.get("sdf_beta_mm")).to(dev)
         with torch.no_grad():
             self.field.values.copy_(sd["values"].to(dev))
             if self.field.colour is not None:

@@ -44,6 +44,37 @@ def tiny(tmp_path_factory):
             "mesh": mesh, "board_from_obj": board_from_obj}
 
 
+@pytest.fixture(scope="module")
+def tiny_surface(tiny):
+    """The tiny scene fitted with the surface stage for its last 30 % (the field ends a signed distance)."""
+    torch.set_num_threads(1)
+    rec = Reconstructor(load_scene(tiny["dir"] / "train" / "000001"), ReconstructConfig(iters=240, surface_at=0.7, **TINY))
+    rec.fit()
+    return {**tiny, "rec": rec}
+
+
+def test_tiny_surface_stage(tiny_surface):
+    """The surface stage keeps the silhouettes (NeuS sections: unbiased contours) and its mesh is its
+    silhouette (the mask renderer needs no band). (Its colour gain is the benchmark's: on this 20-view
+    160x120 scene with 64 voxels it does not help, training-view PSNR 30.0 against the density's 32.6.)"""
+    rec, held = tiny_surface["rec"], tiny_surface["held"]
+    assert rec.field.is_sdf and rec.pixel_samples == 4 and rec.field.colour_upsample == 2
+    bfn = rec.world_from_nerf()
+    model = export.extract_model(rec.field, bfn)
+    assert model.frame_info["surface_level_sdf_mm"] == 0.0
+    mr = MaskRenderer(model.vertices, model.faces, field=rec.field, obj_from_nerf=model.obj_from_nerf, s=rec.s)
+    assert mr.field is None
+    ious, ious_mr = [], []
+    for i in range(len(held.im_ids)):
+        img = render_image(rec.field, held.K[i], held.cam_from_world[i] @ bfn, 160, 120, rec.s, rgb=False)
+        m, g = img["mask"] > 0.5, held.mask[i]
+        ious.append((m & g).sum() / (m | g).sum())
+        mm = mr.render_mask(held.K[i], held.cam_from_world[i] @ bfn @ np.linalg.inv(model.obj_from_nerf), (160, 120))
+        ious_mr.append((mm & m).sum() / (mm | m).sum())
+    assert min(ious) > 0.95, ious
+    assert min(ious_mr) >= 0.98, ious_mr
+
+
 def test_tiny_reconstruction_iou(tiny):
     rec, held = tiny["rec"], tiny["held"]
     bfn = rec.world_from_nerf()
@@ -59,6 +90,7 @@ def test_tiny_reconstruction_iou(tiny):
 
 def test_mask_renderer_matches_volume(tiny):
     rec, held = tiny["rec"], tiny["held"]
+    assert not rec.field.is_sdf
     bfn = rec.world_from_nerf()
     model = export.extract_model(rec.field, bfn)
     mesh_only = MaskRenderer(model.vertices, model.faces)
@@ -87,7 +119,8 @@ def test_resume_gives_identical_weights(tmp_path):
     torch.set_num_threads(1)
     make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
     scene = load_scene(tmp_path / "s")
-    cfg = ReconstructConfig(iters=24, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24)
+    cfg = ReconstructConfig(iters=24, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
+                            surface_at=0.7)
     a = Reconstructor(scene, cfg)
     a.fit()
     b = Reconstructor(scene, cfg)
@@ -101,6 +134,16 @@ def test_resume_gives_identical_weights(tmp_path):
     assert torch.equal(a.field.values, c.field.values)
     assert torch.equal(a.pose.xi, c.pose.xi)
     assert torch.equal(a.field.lo, c.field.lo)
+    # Killed in the surface stage (from step 17 of 24 the field is a signed distance): the same again.
+    assert a.field.is_sdf and a.surface_iter() == 17
+    b = Reconstructor(scene, cfg)
+    b.fit(until=20)
+    b.save_checkpoint(tmp_path / "ck2.pt")
+    c = Reconstructor(scene, cfg)
+    c.load_checkpoint(tmp_path / "ck2.pt")
+    assert c.field.is_sdf and c.field.sdf_beta_mm == b.field.sdf_beta_mm
+    c.fit()
+    assert torch.equal(a.field.values, c.field.values) and torch.equal(a.field.colour, c.field.colour)
     # Different settings are refused on resume.
     other = Reconstructor(scene, ReconstructConfig(**{**cfg.to_dict(), "iters": 25}))
     with pytest.raises(Exception, match="other settings"):
@@ -293,7 +336,7 @@ def test_cli_end_to_end_and_refuses_to_overwrite_gt(tmp_path):
     out = tmp_path / "rec"
     shutil.rmtree(out, ignore_errors=True)
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("grid: [12, 24]\nstage_at: [0.0, 0.5]\nrays: 1024\nhull_res: 24\n")
+    cfg.write_text("grid: [12, 24]\nstage_at: [0.0, 0.5]\nrays: 1024\nhull_res: 24\nsurface_at: 0.7\n")
     rc = main(["reconstruct", str(d), "--iters", "40", "--out", str(out), "--config", str(cfg), "--threads", "1"])
     assert rc == 0
     from nerfpose.datasets import bop_io
@@ -316,17 +359,19 @@ def test_cli_end_to_end_and_refuses_to_overwrite_gt(tmp_path):
     assert not (out / "nerf" / "obj_000001_ckpt.pt").exists()
     sd = torch.load(out / "nerf" / "obj_000001.pt", weights_only=True)
     assert sd["values"].shape[1] == 4
-    # The pose solver's mask renderer from the written files: mesh + the field for the contour band,
-    # which reproduces the volumetric mask of the saved field.
+    # The pose solver's mask renderer from the written files. The fit ended with the surface stage: the
+    # saved field is a signed distance, whose silhouette is its mesh's (no contour band from the field).
     from nerfpose.reconstruct.field import field_from_weights
 
+    assert sd["sdf_beta_mm"] > 0
     mr = MaskRenderer.from_reconstruction(out)
-    assert mr.field is not None
+    assert mr.field is None
     sc = load_scene(d)
     cam_from_nerf = sc.cam_from_world[3] @ np.array(frames["board_from_nerf"])
     vol = render_image(field_from_weights(sd), sc.K[3], cam_from_nerf, 96, 72, float(sd["s"]), rgb=False)["mask"] > 0.5
     m = mr.render_mask(sc.K[3], cam_from_nerf @ np.linalg.inv(np.array(frames["obj_from_nerf"])), (96, 72))
-    assert vol.sum() > 100 and (m & vol).sum() / (m | vol).sum() > 0.99
+    # (3 mm voxels here: marching cubes' edge interpolation and the trilinear zero set differ a little)
+    assert vol.sum() > 100 and (m & vol).sum() / (m | vol).sum() > 0.98
     with pytest.raises(InputError):
         MaskRenderer.from_reconstruction(tmp_path / "nowhere")
     # A second run over its own outputs is allowed.
@@ -390,7 +435,7 @@ def test_tv_prior_smooths_and_leaves_constant_fields_alone(tmp_path):
     torch.set_num_threads(1)
     make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
     scene = load_scene(tmp_path / "s")
-    cfg = ReconstructConfig(iters=12, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
+    cfg = ReconstructConfig(iters=12, surface_at=None, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
                             w_tv=1.0, w_tv_rgb=0.5, tv_voxels=4096)
     rec = Reconstructor(scene, cfg)
     with torch.no_grad():

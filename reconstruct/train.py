@@ -498,8 +498,8 @@ class Reconstructor:
                 g["lr"] = cfg.lr_app * decay
         ss = self.pixel_samples
         if surface:  # pixels near the masks only: the surface moves by tenths of a millimetre
-            near = self._near_mask_pool()
-            idx = near[torch.randint(len(near), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)]
+            pool = self._near_mask_pool()
+            idx = pool[torch.randint(len(pool), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)]
         else:
             idx = torch.randint(len(self.pool_frame), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)
         frame = self.pool_frame[idx]

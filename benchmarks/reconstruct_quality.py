@@ -413,8 +413,10 @@ def main(argv=None) -> int:
         rows.append(r)
         print(HEADER)
         print(fmt_row(r), flush=True)
-        print(f"  surface level {r['frame_info'].get('surface_level_alpha', float('nan')):.3f}; frame sign from "
-              f"{r['frame_info']['sign_from']} ({r['frame_info']['sign_margin']:.3f})", flush=True)
+        fi = r["frame_info"]
+        level = (f"alpha {fi['surface_level_alpha']:.3f}" if "surface_level_alpha" in fi
+                 else f"sdf {fi.get('surface_level_sdf_mm', float('nan')):.1f} mm (surface stage)")
+        print(f"  surface level {level}; frame sign from {fi['sign_from']} ({fi['sign_margin']:.3f})", flush=True)
     abl = args.ablation_object or (objects[0] if objects else "blob")
     if not args.no_ablation:
         r = run_object(abl, work, args.iters, cfg_over={**over, "centre_offset_mm": (20.0, 0.0, 0.0)},

@@ -105,7 +105,7 @@ def test_loss_matches_naive_and_is_zero_at_target():
     ml = torch.randn((B, 1, H, W), generator=g)
     w = LossWeights(1.0, 2.0, 1.0, 0.3, 0.7)
     out = regression_loss(ml, op, mg, og, w, grad_scale=5.0)
-    assert float(out["loss"]) == pytest.approx(_naive_loss(ml, op, mg, og, w, 5.0), rel=1e-5)
+    assert float(out["loss"]) == pytest.approx(float(_naive_loss(ml, op, mg, og, w, 5.0)), rel=1e-5)
     same = regression_loss(torch.full_like(ml, 30.0) * (2 * mg - 1), og.clone(), mg, og, w)
     assert float(same["mse"]) == 0 and float(same["grad"]) == 0 and float(same["normal"]) < 1e-10
     assert float(same["mask"]) < 1e-10

@@ -2,7 +2,8 @@
 
 For each frame the board's appearance is predicted from its pose and the board image
 (:func:`predict_board`), fitted to the frame photometrically (a per-channel gain and offset that vary
-smoothly over the image, robust to the object and its shadow: :func:`fit_photometry`), and every pixel
+smoothly over the image, robust to the object and its shadow, clipped paper left out:
+:func:`fit_photometry`), and every pixel
 is classified (:func:`classify_pixels`) as
 
 * ``BOARD``: explained by the lit board (with a half-pixel tolerance at the pattern's edges), or by the
@@ -10,10 +11,12 @@ is classified (:func:`classify_pixels`) as
 * ``UNKNOWN``: off the board (the table is not modelled), at the board's outline, or dark where the
   board is uniformly black (a dark object and the black print cannot be told apart there);
 * ``DIFFERENT``: neither: the object (or anything else above the board);
-* ``AMBIGUOUS``: explained only as a shadow on uniform print at the frame's shadow level, which a dark
-  surface over a black square also is; decided by the plane prediction from other views, where a
-  first hull does not hide the plane in them (a shadow lies on the plane, the object does not). What
-  that does not refute stays weak evidence of board: it carves only where many views agree.
+* ``AMBIGUOUS``: explained only as a shadow on uniform print at the frame's shadow level (measured
+  where a shadow reproduces the print, or taken from the neighbouring frames where too little of it is
+  seen: :func:`shadow_priors`), which a dark surface over a black square also is; decided by the plane
+  prediction from other views, where a first hull does not hide the plane in them (a shadow lies on
+  the plane, the object does not). What that does not refute stays weak evidence of board: it carves
+  only where many views agree.
 
 The pixels along a shadow's outline (partly shadowed board, :func:`shadow_edge`) are board too: left
 DIFFERENT, they form thin lines around the shadow, to which the closing below would bridge the object.
@@ -24,7 +27,9 @@ view's non-``BOARD`` region is first closed morphologically, because object surf
 print (cream on paper, dark on black) shows up as bites into it and would carve true voxels. The
 closing leaves open the board seen through a hole in the object (:func:`close_candidate`). The hull's
 surface is rendered back into every frame and the pixels that the frame itself shows to be board, in a
-band along the hull's outline, are removed, which gives pixel-sharp outlines against the board. Where the
+band along the hull's outline, are removed, which gives pixel-sharp outlines against the board; the
+unrefuted AMBIGUOUS pixels are removed at any depth when nothing inside the object passes for a
+shadow (:func:`object_shadow_like`). Where the
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
 decides by colour (:func:`refine_off_model`). Optionally GrabCut refines the whole outline
 (``refine="grabcut"``).
@@ -68,6 +73,11 @@ class BoardConfig:
             the print's edges (<= 0.5: :func:`reflectance_envelope`; larger: the 3 x 3 min / max).
         shadow_edges: also explain as board the pixels along a shadow's outline, between the lit
             board and the shadow (see :func:`shadow_edge`).
+        min_shadow_px: a frame's shadow level is measured only on at least this many pixels.
+        shadow_min_ref_px, shadow_max_spread: a frame whose own shadow level rests on fewer pixels,
+            or whose relative spread is larger, takes the level (ratio to the lit gain) of the
+            ``shadow_prior_frames`` frames nearest in the sequence that measure it well (see
+            :func:`classify_pixels`).
         max_height_mm: height of the carving volume above the board (None: the board's longer side).
         footprint_margin_mm: how far beyond the board's outline (incl. its white margin) the object may reach.
         tolerance: fraction of the views seeing a voxel that may call it board without carving it.
@@ -95,6 +105,12 @@ class BoardConfig:
             640 px width, scaled) of its outline (see :func:`trim_to_board`; None: every board pixel
             that reaches the outline). Ambiguous pixels (see :func:`classify_pixels`) that the plane
             prediction did not refute are trimmed as board.
+        trim_weak_deep, weak_trim_max_fraction: with ``resolve_ambiguous``, when no more than this
+            fraction of the object's surface passes for a shadow on the print (AMBIGUOUS deep inside
+            the first hull's silhouettes, :func:`object_shadow_like`), the AMBIGUOUS pixels that the
+            plane prediction did not refute are trimmed at any depth, not only in the band (see
+            :func:`trim_to_board`): they are shadow, not object (the shadow under an overhang, which no
+            view carves; blob: 0.0000-0.0004; dark, cylinder, box, thin: 0.0043-0.037).
         resolve_ambiguous: with ``table``, decide the AMBIGUOUS pixels by the plane prediction from
             other views (nearest in the sequence, at least 25 degrees away), where a first hull does
             not hide the plane in them, and carve again: refuted: UNKNOWN (no vote); confirmed or not
@@ -129,6 +145,9 @@ class BoardConfig:
     n_voxels: int = 1_500_000
     refine: str = "none"
     min_shadow_px: int = 30
+    shadow_min_ref_px: int = 200
+    shadow_max_spread: float = 0.08
+    shadow_prior_frames: int = 4
     base_cut_mm: float = 3.0
     min_component_px: int = 20
     open_px: int = 5
@@ -140,6 +159,8 @@ class BoardConfig:
     table_partners: int = 6
     table_reach_mm: float | None = None
     trim_band_px: float | None = 6.0
+    trim_weak_deep: bool = True
+    weak_trim_max_fraction: float = 0.002
     resolve_ambiguous: bool = True
     refine_off_model: bool = True
     off_model_band_px: float = 10.0
@@ -216,16 +237,28 @@ class Photometry:
         """A, C as (H, W, 3) float32 maps."""
         ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
         B = _basis(width, height, ys.ravel(), xs.ravel())
-        A = (B @ self.coef[:, :6].T).reshape(height, width, 3)
-        C = (B @ self.coef[:, 6:].T).reshape(height, width, 3)
+        n = B.shape[1]
+        A = (B @ self.coef[:, :n].T).reshape(height, width, 3)
+        C = (B @ self.coef[:, n:].T).reshape(height, width, 3)
         return A.astype(np.float32), C.astype(np.float32)
 
 
 def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_samples: int = 30000,
-                   iters: int = 6, seed: int = 0) -> Photometry | None:
+                   iters: int = 6, seed: int = 0, saturation: float | None = 250.0) -> Photometry | None:
     """Robust fit of :class:`Photometry` on the ``usable`` (H, W) bool pixels (the sheet, away from
-    pattern edges). Returns None when too few pixels (or no contrast) remain."""
+    pattern edges). Returns None when too few pixels (or no contrast) remain.
+
+    Pixels with a channel at or above ``saturation`` (grey levels; None: all used) are left out while
+    enough of both print tones remain: where the paper clips, the model's white (A + C) is held at the
+    clip level, and with a light that brightens part of the sheet (the black print there at 68
+    against 55 elsewhere, the paper clipped) the fit then bends the offsets C to fit it, so that the
+    black print under the highlight looked different by 40 grey levels.
+    """
     H, W = usable.shape
+    if saturation is not None:
+        unsat = usable & np.all(rgb < saturation, axis=-1)
+        if (unsat & (refl >= 0.5)).sum() >= 200 and (unsat & (refl < 0.5)).sum() >= 200:
+            usable = unsat
     ys, xs = np.nonzero(usable)
     if len(ys) < 200:
         return None
@@ -243,7 +276,19 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
     # less its channel mean): a coloured surface that matches the print within the tolerance in
     # every channel (dark green on black) would otherwise pull the fit's offsets towards its colour
     # around it, and the neutral print there would then look tinted.
+    # The first inliers are those close to a uniform print (each tone's median colour): started
+    # from the least-squares fit of every sample, the object and its shadow (a third of the sheet in
+    # a low view) bend the fit, and the inlier loop then settles on a wrong model (noise estimate
+    # 8.0 against 2.9; black print 22 grey levels off at the 95th percentile against 2.5).
+    dark = b < 0.5
     w = np.ones(len(Y), bool)
+    if dark.sum() >= 50 and (~dark).sum() >= 50:
+        c0, w0 = np.median(Y[dark], axis=0), np.median(Y[~dark], axis=0)
+        r0 = Y - (c0 + (w0 - c0) * b[:, None])
+        s0 = 1.4826 * np.median(np.abs(r0 - np.median(r0, axis=0)), axis=0) + 0.5
+        w0_in = np.all(np.abs(r0) < 3.0 * s0, axis=1)
+        if w0_in[dark].sum() >= 20 and w0_in[~dark].sum() >= 20:
+            w = w0_in
     for _ in range(iters):
         sol, *_ = np.linalg.lstsq(X[w], Y[w], rcond=None)  # (12, 3)
         r = Y - X @ sol
@@ -369,7 +414,8 @@ def reflectance_envelope(refl: np.ndarray, shift_px: float) -> tuple[np.ndarray,
 
 
 def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: BoardConfig,
-                    seed: int = 0, maps: dict | None = None) -> tuple[np.ndarray, dict]:
+                    seed: int = 0, maps: dict | None = None,
+                    shadow_prior: tuple[float, float] | None = None) -> tuple[np.ndarray, dict]:
     """Classes (H, W) uint8 of one frame, and numbers for the report.
 
     BOARD, UNKNOWN, DIFFERENT as in the module docstring, and AMBIGUOUS: explained only as a shadow on
@@ -381,6 +427,13 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     two tones away from its edges) and ``explained`` (board explained as lit or shadowed board), by
     which :func:`close_candidate` tells the board seen through a hole from a surface that matches one
     print tone by chance.
+
+    The shadow level is measured where a shadow reproduces the print's pattern; ``shadow_prior``
+    (ratio of the shadow level to the lit gain, relative spread), measured in other frames, replaces
+    it where that rests on fewer than ``cfg.shadow_min_ref_px`` pixels or spreads more than
+    ``cfg.shadow_max_spread`` (in a top view the object hides most of its shadow, and the few
+    pattern-matching pixels left, penumbra and object, give a level that accepts almost any dark
+    surface). The report's ``shadow_own`` is this frame's own [ratio, spread, pixels].
     """
     import cv2
 
@@ -403,11 +456,12 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     A = np.maximum(A, 1.0)
     lo = A * rmin[..., None] + C
     hi = A * rmax[..., None] + C
-    res = np.maximum(np.maximum(img - hi, lo - img), 0.0)
+    lo_lit = np.minimum(lo, 255.0)  # the camera clips: paper predicted above 255 is seen at 255
+    res = np.maximum(np.maximum(img - hi, lo_lit - img), 0.0)
     thr = np.maximum(cfg.diff_rel * A, cfg.diff_sigma * ph.sigma[None, None, :].astype(np.float32))
     lit = inner & np.all(res <= thr, axis=-1)
     if cfg.chroma_rel > 0:
-        lit &= ~tinted(img, lo, hi, A, ph.sigma, cfg, lit, cv2.blur(refl, (cfg.shadow_window,) * 2))
+        lit &= ~tinted(img, lo_lit, hi, A, ph.sigma, cfg, lit, cv2.blur(refl, (cfg.shadow_window,) * 2))
 
     # the board in shadow: obs = s * prediction over a small window, the same s in every channel
     pred = A * refl[..., None] + C
@@ -441,12 +495,25 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     s_level = None
     shadow = strong
     ref = strong if int(strong.sum()) >= cfg.min_shadow_px else strong | weak
+    Am = A.mean(-1)
+    own = None  # this frame's shadow level: (ratio to the lit gain, relative spread, pixels)
     if int(ref.sum()) >= cfg.min_shadow_px:
-        Am = A.mean(-1)
         q = s_hat[ref] * Am[ref]
-        s_level = float(np.median(q))
+        lvl = float(np.median(q))
+        own = (lvl / float(np.median(Am[ref])),
+               max(float(1.4826 * np.median(np.abs(q - lvl))) / lvl, 0.03), int(ref.sum()))
+    level_from = None
+    if own is not None and own[2] >= cfg.shadow_min_ref_px and own[1] <= cfg.shadow_max_spread:
+        level_from, (ratio, spread) = "frame", own[:2]
+    elif shadow_prior is not None:
+        # too little shadow seen (a top view: the object hides its own), or a mixture (penumbra, the
+        # object): the level measured in other frames (the ambient share of the light changes slowly)
+        level_from, (ratio, spread) = "prior", shadow_prior
+    elif own is not None:
+        level_from, (ratio, spread) = "frame", own[:2]
+    if level_from is not None:
+        s_level = ratio * float(np.median(Am[ref] if level_from == "frame" else Am[inner]))
         s_exp = s_level / Am
-        spread = max(float(1.4826 * np.median(np.abs(q - s_level))) / s_level, 0.03)
         level_ok = np.abs(s_hat - s_exp) <= np.maximum(3.0 * spread, 0.06) * s_exp
         ambiguous = (weak | dark_on_black) & level_ok
     else:
@@ -479,7 +546,9 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
                  "board_px": int(inner.sum()), "shadow_px": int(shadow.sum()),
                  "ambiguous_px": int((board & ambiguous).sum()),
-                 "shadow_level": None if s_level is None else round(s_level, 2)}
+                 "shadow_level": None if s_level is None else round(s_level, 2),
+                 "shadow_level_from": level_from,
+                 "shadow_own": None if own is None else [round(own[0], 4), round(own[1], 4), own[2]]}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -514,19 +583,27 @@ def extrude_base(hull: HullGrid, cut_mm: float) -> HullGrid:
     return HullGrid(f, hull.origin, hull.voxel_mm, hull.n_views)
 
 
-def trim_to_board(proj: np.ndarray, board_px: np.ndarray, band_px: float | None = None) -> np.ndarray:
+def trim_to_board(proj: np.ndarray, board_px: np.ndarray, band_px: float | None = None,
+                  sure_px: np.ndarray | None = None) -> np.ndarray:
     """The projected hull ``proj`` (H, W) bool minus the pixels this frame shows to be board, where
     those reach the hull's outline (enclosed board-like specks inside the object are its texture).
 
     With ``band_px``, only board pixels within that distance (px) of the hull's outline are removed:
     the hull, consistent across views, places the outline to a few pixels; deeper board-like bites
-    are object surface that happens to look like the print (cream on paper, dark on black).
+    are object surface that happens to look like the print (cream on paper, dark on black). The
+    ``sure_px`` (H, W) bool board pixels (known not to be the object's: the shadow-like pixels when
+    nothing in the object looks like them, see :func:`object_shadow_like`) are removed at any depth,
+    where board pixels connect them to the outline: the hull overshoots by more than the band where no
+    view can carve it (the board in shadow under an overhang, seen in the low views only).
     """
     import cv2
 
     if band_px is not None and proj.any():
         d_in = cv2.distanceTransform(proj.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        board_px = board_px & (d_in <= band_px)
+        near = d_in <= band_px
+        if sure_px is not None:
+            near = near | sure_px
+        board_px = board_px & near
     region = (board_px | ~proj).astype(np.uint8)
     n, lab = cv2.connectedComponents(region, connectivity=4)
     outside = np.zeros(n, bool)
@@ -604,6 +681,50 @@ def table_classes(get, im_ids: list[int], Ks: dict, cam_from_board: dict, spec: 
         cls[board] = BOARD
         out.append((cls, ok))
     return out
+
+
+def shadow_priors(im_ids: list[int], extra: dict[int, dict], cfg: BoardConfig
+                  ) -> dict[int, tuple[float, float]]:
+    """For each frame whose own shadow level (``extra[im]["shadow_own"]`` from :func:`classify_pixels`)
+    is missing or poorly measured (fewer than ``cfg.shadow_min_ref_px`` pixels, or relative spread
+    above ``cfg.shadow_max_spread``): (ratio, spread), the medians over the
+    ``cfg.shadow_prior_frames`` frames nearest in the sequence that measure it well. Frames without
+    such neighbours are left out."""
+    good = []
+    for k, im in enumerate(im_ids):
+        own = extra[im].get("shadow_own")
+        if own is not None and own[2] >= cfg.shadow_min_ref_px and own[1] <= cfg.shadow_max_spread:
+            good.append((k, own[0], own[1]))
+    if not good:
+        return {}
+    pos = np.array([g[0] for g in good])
+    measured = set(pos.tolist())
+    out = {}
+    for k, im in enumerate(im_ids):
+        if not extra[im].get("board_fit") or k in measured:
+            continue
+        near = np.argsort(np.abs(pos - k), kind="stable")[: max(cfg.shadow_prior_frames, 1)]
+        out[im] = (float(np.median([good[j][1] for j in near])), float(np.median([good[j][2] for j in near])))
+    return out
+
+
+def object_shadow_like(silhouettes: dict[int, np.ndarray], ambiguous: dict[int, np.ndarray],
+                       sheets: dict[int, np.ndarray], depth_px: float) -> float:
+    """The fraction of the object's surface, over the sheet, that passes for a shadow on the print:
+    AMBIGUOUS pixels (``ambiguous`` (H, W) bool per frame) among the sheet pixels deeper than
+    ``depth_px`` inside the hull's silhouette (``silhouettes`` (H, W) bool per frame), pooled over the
+    frames. There, away from the outline, the pixels are the object's; 0 when none is that deep."""
+    import cv2
+
+    n_in = n_amb = 0
+    for im, sil in silhouettes.items():
+        if not sil.any():
+            continue
+        inner = cv2.distanceTransform(sil.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) > depth_px
+        inner &= sheets[im]
+        n_in += int(inner.sum())
+        n_amb += int((inner & ambiguous[im]).sum())
+    return n_amb / n_in if n_in else 0.0
 
 
 def _spread(ids: list[int], n: int) -> list[int]:
@@ -797,6 +918,7 @@ def label_board(
     extra: dict[int, dict] = {}
     sheets: dict[int, np.ndarray] = {}
     print_maps: dict[int, dict | None] = {}
+    deep_trim: dict[int, np.ndarray] = {}  # board pixels trimmed at any depth (see trim_to_board)
     for im in wrap(im_ids, desc="board prediction"):
         rgb = get(im)
         refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
@@ -805,6 +927,15 @@ def label_board(
         classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps)
         print_maps[im] = maps if cfg.open_holes and maps else None
         sheets[im] = cov > 0.999
+    # frames that see too little of the shadow to measure its level take it from their neighbours
+    for im, prior in shadow_priors(im_ids, extra, cfg).items():
+        rgb = get(im)
+        refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
+                                  cfg.supersample, _tex=tex)
+        maps = {}
+        classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps,
+                                                 shadow_prior=prior)
+        print_maps[im] = maps if cfg.open_holes and maps else None
     ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
     for im in im_ids:
         classes[im][ambig[im]] = BOARD
@@ -832,6 +963,9 @@ def label_board(
         k5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
         excl = {im: cv2.dilate(proj1.mask(Ks[im], cam_from_board[im], width, height).astype(np.uint8), k5) > 0
                 for im in im_ids}
+        # (the silhouettes are dilated by 2 px; deeper than two trim bands, the pixels are the object's)
+        shadow_like = object_shadow_like(excl, ambig, sheets,
+                                         2.0 * (cfg.trim_band_px or 6.0) * px_scale + 2.0)
         fit_px = {im: (classes[im] == BOARD) & ~ambig[im] for im in im_ids}
         res_t = table_classes(get, im_ids, Ks, cam_from_board, spec, width, height, sheets, None, cfg, wrap,
                               extra_px=ambig, fit_px=fit_px, exclude=excl, nearest_in_time=True)
@@ -840,6 +974,11 @@ def label_board(
             refuted[im] = ambig[im] & pred_ok & (cls_t != BOARD)
             weak[im] = ambig[im] & ~refuted[im]
             classes[im] = np.where(refuted[im], UNKNOWN, classes[im]).astype(np.uint8)
+            if cfg.trim_weak_deep and shadow_like <= cfg.weak_trim_max_fraction:
+                # nothing inside the object passes for a shadow on the print: neither do the
+                # shadow-like pixels around it, which the hull overshoots where no view carves it
+                deep_trim[im] = weak[im]
+        log.info("object surface that passes for a shadow: %.4f of the hulls' interiors", shadow_like)
         if cfg.weak_tolerance is None:
             hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, print_maps=print_maps)
         else:
@@ -861,7 +1000,7 @@ def label_board(
     for im in wrap(im_ids, desc="back-projection"):
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
         board_px = classes[im] == BOARD
-        m = _clean(trim_to_board(P, board_px, band_px), cfg.min_component_px)
+        m = _clean(trim_to_board(P, board_px, band_px, deep_trim.get(im)), cfg.min_component_px)
         fl = []
         if cfg.refine_off_model and m.any():
             m = _clean(refine_off_model(get(im), m, classes[im], cfg.off_model_band_px * px_scale),

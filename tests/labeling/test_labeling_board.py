@@ -377,3 +377,106 @@ def test_close_candidate_keeps_the_print_seen_through_a_hole_open():
     # only the white tone explained in the hole: a surface matching paper by chance, closed
     cream = dict(maps, explained=~cand & ~(inside & dark))
     assert close_candidate(cand, 21, print_maps=cream)[inside].all()
+
+
+def test_photometric_fit_under_a_highlight_with_clipped_paper():
+    """A light that brightens one side of the sheet (black print 40 -> 56, the paper clipped at 255
+    there), with a dark object and its shadow: the fitted black level follows the highlight. Started
+    from the least-squares fit of every sample (the old fit), the object bends it (black print 8.6
+    grey levels off at the 95th percentile); fitted on the clipped paper too, the noise estimate
+    grows (2.9 against 2.0)."""
+    import cv2
+
+    from nerfpose.labeling.board_method import fit_photometry
+
+    refl, cov, _, noise = _flat_board_frame(4)
+    H, W = refl.shape
+    u = np.linspace(0.0, 1.0, W)[None, :] * np.ones((H, 1))
+    gain = 1.0 + 0.4 * u ** 2  # the highlight on the right
+    img = np.repeat(((40.0 + 180.0 * refl) * gain)[..., None], 3, axis=-1)  # before the camera clips
+    obj = _box(refl.shape, 80, 160, 100, 170)
+    img[obj] = 18.0  # a dark object
+    shadow = _box(refl.shape, 80, 160, 170, 215)
+    img[shadow] *= 0.55
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    k3 = np.ones((3, 3), np.uint8)
+    flat = (cv2.erode((cov > 0.999).astype(np.uint8), k3) > 0) \
+        & (cv2.dilate(refl, k3) - cv2.erode(refl, k3) < 0.05)
+    ph = fit_photometry(rgb, refl, flat)
+    A, C = ph.maps(W, H)
+    black = (cov > 0.999) & ~obj & ~shadow & (refl < 0.01)
+    assert np.percentile(np.abs(C.mean(-1) - 40.0 * gain)[black], 95) < 2.0
+    assert ph.sigma.max() < 2.5  # the noise (1.5 and the 8-bit rounding), not a misfit
+    assert fit_photometry(rgb, refl, flat, saturation=None).sigma.max() > 2.5
+
+
+def test_shadow_level_from_other_frames_when_the_frame_sees_too_little():
+    """A frame whose only pattern-matching shadow is a small penumbra (darkening 0.35 to 0.9) measures
+    its shadow level on a few pixels (0.36 on 66): a dark surface over a black square at 0.35 is then a
+    possible shadow and a true shadow at 0.5 is not. With the level of the other frames (0.5) the
+    surface is not, and the shadow is."""
+    import cv2
+
+    from nerfpose.labeling.board_method import AMBIGUOUS, BoardConfig, classify_pixels, shadow_priors
+
+    refl, cov, pred, noise = _flat_board_frame(6)
+    s = np.ones(refl.shape, np.float32)
+    pen = _box(refl.shape, 20, 60, 20, 60)
+    s[pen] = np.linspace(0.35, 0.9, 40)[None, :].repeat(40, 0).ravel()  # a gradient of darkening
+    black = (cv2.dilate(refl, np.ones((15, 15), np.uint8)) < 0.01) & (cov > 0.999)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(black.astype(np.uint8))
+    big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] > 60 and not pen[lab == k].any()]
+    assert len(big) >= 2
+    dark_patch, true_shadow = lab == big[0], lab == big[1]
+    s[dark_patch] = 0.35
+    s[true_shadow] = 0.5  # 20 against the print's 40: not lit board
+    rgb = np.clip(pred * s[..., None] + noise, 0, 255).astype(np.uint8)
+    cfg = BoardConfig()
+    own, info = classify_pixels(rgb, refl, cov, cfg)
+    assert info["shadow_level_from"] == "frame" and info["shadow_own"][2] < cfg.shadow_min_ref_px
+    assert (own[dark_patch] == AMBIGUOUS).mean() > 0.8  # the frame's own level takes it for a shadow
+    assert (own[true_shadow] == AMBIGUOUS).mean() < 0.1  # and not the shadow
+    others = {0: {"board_fit": True, "shadow_own": [0.5, 0.03, 900]},
+              2: {"board_fit": True, "shadow_own": [0.52, 0.04, 400]}}
+    prior = shadow_priors([0, 1, 2], {**others, 1: dict(info)}, cfg)
+    assert list(prior) == [1] and abs(prior[1][0] - 0.51) < 1e-6 and abs(prior[1][1] - 0.035) < 1e-6
+    fixed, info2 = classify_pixels(rgb, refl, cov, cfg, shadow_prior=prior[1])
+    assert info2["shadow_level_from"] == "prior"
+    # the window mixes 0.35 and 1 at the patch's outline
+    core = cv2.erode(dark_patch.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert core.sum() > 30 and (fixed[core] == AMBIGUOUS).mean() < 0.05
+    assert (fixed[true_shadow] == AMBIGUOUS).mean() > 0.8
+
+
+def test_trim_removes_sure_board_at_any_depth():
+    """Board known not to be the object's (a shadow, when nothing in the object looks like one),
+    reaching the hull's outline, is trimmed however deep it reaches (the hull overshooting where no
+    view carves it); other board-like pixels stay beyond the band."""
+    from nerfpose.labeling.board_method import trim_to_board
+
+    proj = _box((60, 60), 10, 50, 10, 50)
+    board = _box(proj.shape, 30, 50, 10, 50)  # the lower half of the hull shows the board
+    sure = _box(proj.shape, 30, 50, 10, 30)  # its left part is known to be shadow
+    band = trim_to_board(proj, board, band_px=6.0)
+    assert band[40, 20] and band[40, 40] and not band[47, 20]  # only the band went
+    out = trim_to_board(proj, board, band_px=6.0, sure_px=sure)
+    assert not out[40, 20] and not out[32, 20]  # the sure board, 18 px deep, went too
+    assert out[40, 40] and out[20, 20]  # the rest stays
+    islet = _box(proj.shape, 20, 28, 20, 28)  # sure board enclosed by object pixels: not reached
+    assert trim_to_board(proj, islet, band_px=6.0, sure_px=islet)[24, 24]
+
+
+def test_object_shadow_like_counts_the_deep_interior_only():
+    """The fraction of AMBIGUOUS pixels deep inside the silhouettes, over the sheet, pooled."""
+    from nerfpose.labeling.board_method import object_shadow_like
+
+    sil = {0: _box((80, 80), 10, 70, 10, 70), 1: np.zeros((80, 80), bool)}
+    sheets = {0: np.ones((80, 80), bool), 1: np.ones((80, 80), bool)}
+    amb = {0: _box((80, 80), 10, 70, 10, 14), 1: np.ones((80, 80), bool)}  # a shadow along the outline
+    assert object_shadow_like(sil, amb, sheets, 12.0) == 0.0
+    amb[0] = amb[0] | _box((80, 80), 30, 40, 30, 40)  # a dark patch in the middle of the object
+    inner = (70 - 10 - 2 * 12) ** 2  # about: the disc distance is within one pixel of the box's
+    assert abs(object_shadow_like(sil, amb, sheets, 12.0) - 100 / inner) < 0.02
+    sheets[0] = _box((80, 80), 0, 40, 0, 80)
+    assert object_shadow_like(sil, amb, sheets, 12.0) > 100 / inner  # off the sheet: not counted
+    assert object_shadow_like({0: np.zeros((80, 80), bool)}, amb, sheets, 12.0) == 0.0

@@ -211,17 +211,8 @@ class GridField(torch.nn.Module):
     def sdf(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Channel 0 (the signed distance of a signed-distance field, mm) at points (P, 3), trilinear, and
         its gradient (P, 3) (the trilinear interpolant's, from the same 8 corners)."""
-        nz, ny, nx = self._shape
         vox = self.voxel_mm
-        n = torch.tensor([nx, ny, nz], device=pts.device, dtype=pts.dtype)
-        f = torch.minimum(((pts - self.lo) / vox).clamp(min=0), n - 1.0001)
-        i0 = torch.floor(f)
-        t = f - i0
-        i0 = i0.long()
-        base = (i0[:, 2] * ny + i0[:, 1]) * nx + i0[:, 0]
-        off = torch.tensor([(dz * ny + dy) * nx + dx for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
-                           device=pts.device)
-        idx = base[:, None] + off
+        idx, t = self._cell(pts)
         if torch.is_grad_enabled() and self.values.requires_grad:
             c = self.gather(idx)[..., 0]
         else:
@@ -290,9 +281,10 @@ class GridField(torch.nn.Module):
         """(nz, ny, nx) of the colour grid (the density grid's without ``colour_upsample``)."""
         return self._cshape if self.colour is not None else self._shape
 
-    def _corners(self, pts: torch.Tensor, colour: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Flat indices (P, 8) and trilinear weights (P, 8) of points (P, 3) (clamped to the box), in the
-        density grid or (``colour``) in the colour grid."""
+    def _cell(self, pts: torch.Tensor, colour: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat indices (P, 8) of the corners of the cell of each point (P, 3) (clamped to the box), in
+        (z, y, x) order with x fastest, and the point's fractional position (P, 3) (x, y, z) in the cell;
+        in the density grid or (``colour``) in the colour grid."""
         nz, ny, nx = self.colour_shape if colour else self._shape
         vox = self.voxel_mm / (self.colour_upsample if colour else 1)
         n = torch.tensor([nx, ny, nz], device=pts.device, dtype=pts.dtype)
@@ -304,11 +296,17 @@ class GridField(torch.nn.Module):
         base = (i0[:, 2] * ny + i0[:, 1]) * nx + i0[:, 0]
         off = torch.tensor([(dz * ny + dy) * nx + dx for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
                            device=pts.device)
+        return base[:, None] + off, w1
+
+    def _corners(self, pts: torch.Tensor, colour: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat indices (P, 8) and trilinear weights (P, 8) of points (P, 3) (clamped to the box), in the
+        density grid or (``colour``) in the colour grid."""
+        idx, w1 = self._cell(pts, colour)
         wx = torch.stack([1 - w1[:, 0], w1[:, 0]], -1)
         wy = torch.stack([1 - w1[:, 1], w1[:, 1]], -1)
         wz = torch.stack([1 - w1[:, 2], w1[:, 2]], -1)
         w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(-1, 8)
-        return base[:, None] + off, w
+        return idx, w
 
     # ---- queries
     def query(self, pts: torch.Tensor, rgb: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:

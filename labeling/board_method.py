@@ -29,7 +29,11 @@ closing leaves open the board seen through a hole in the object (:func:`close_ca
 surface is rendered back into every frame and the pixels that the frame itself shows to be board, in a
 band along the hull's outline, are removed, which gives pixel-sharp outlines against the board; the
 unrefuted AMBIGUOUS pixels are removed at any depth when nothing inside the object passes for a
-shadow (:func:`object_shadow_like`). Where the
+shadow (:func:`object_shadow_like`), and so is the table that matches its prediction from the other
+views (:func:`table_sure_board`: the cap of the hull above a mug's rim, which no view carves). The
+sheet's outline, where neither model holds, is no evidence (:func:`quiet_outline`); thin spurs that
+the trim leaves of the hull's overshoot go (:func:`drop_spurs`), and so do the outline pixels the
+object covers less than half (:func:`refine_edge_coverage`). Where the
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
 decides by colour (:func:`refine_off_model`). Optionally GrabCut refines the whole outline
 (``refine="grabcut"``).
@@ -105,6 +109,14 @@ class BoardConfig:
             640 px width, scaled) of its outline (see :func:`trim_to_board`; None: every board pixel
             that reaches the outline). Ambiguous pixels (see :func:`classify_pixels`) that the plane
             prediction did not refute are trimmed as board.
+        trim_table_deep: the table pixels that match their prediction from other views (with
+            ``table``) are trimmed at any depth, not only in the band (see :func:`table_sure_board`).
+        outline_band_px: the DIFFERENT pixels within this distance (px) of the sheet's outline are
+            UNKNOWN, and the band is left out of the candidate's closing (see :func:`quiet_outline`; 0: off).
+        spur_px: parts of a mask narrower than this (px at 640 px width, scaled) where the projected
+            hull is wider go (see :func:`drop_spurs`; <= 1: off).
+        edge_coverage, edge_min_contrast: outline pixels that the object covers less than half go,
+            where object and board differ by this many grey levels (see :func:`refine_edge_coverage`).
         trim_weak_deep, weak_trim_max_fraction: with ``resolve_ambiguous``, when no more than this
             fraction of the object's surface passes for a shadow on the print (AMBIGUOUS deep inside
             the first hull's silhouettes, :func:`object_shadow_like`), the AMBIGUOUS pixels that the
@@ -160,6 +172,11 @@ class BoardConfig:
     table_reach_mm: float | None = None
     trim_band_px: float | None = 6.0
     trim_weak_deep: bool = True
+    trim_table_deep: bool = True
+    outline_band_px: int = 2
+    spur_px: int = 5
+    edge_coverage: bool = True
+    edge_min_contrast: float = 20.0
     weak_trim_max_fraction: float = 0.002
     resolve_ambiguous: bool = True
     refine_off_model: bool = True
@@ -538,6 +555,7 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     cls[board & ambiguous] = AMBIGUOUS
     cls[dark_on_black & ~board] = UNKNOWN
     if maps is not None:
+        maps["photometry"] = ph  # for the coverage test at the final outline (refine_edge_coverage)
         # the print away from its edges (at an edge the one-pixel tolerance accepts any grey between
         # black and white), by tone, and where the frame explains it as board
         maps["print_dark"] = flat & (refl < 0.5)
@@ -888,6 +906,116 @@ def refine_off_model(rgb: np.ndarray, mask: np.ndarray, cls: np.ndarray, band_px
     return out
 
 
+def table_sure_board(table_cls: np.ndarray, pred_ok: np.ndarray, sheet: np.ndarray) -> np.ndarray:
+    """The table pixels (H, W) bool that match their prediction from the other views (``table_cls``
+    BOARD where ``pred_ok``, off the ``sheet``; see :func:`table_classes`): board that
+    :func:`trim_to_board` removes at any depth (``sure_px``).
+
+    The trim band protects object surface that looks like the print (cream on paper, dark on
+    black: a uniform tone, matched pixel by pixel); the table's prediction is the same plane point
+    seen by other views, and the object there would have to reproduce what they see. Where the
+    visual hull overshoots the object by more than the band, no view can carve it: the cap above a
+    mug's rim, seen from above in every view but the lowest (thin f10: 18 px above the rim, the
+    table behind it), which only the frame's own evidence removes."""
+    return pred_ok & ~sheet & (table_cls == BOARD)
+
+
+def quiet_outline(cls: np.ndarray, outline: np.ndarray, radius_px: int) -> np.ndarray:
+    """The band (H, W) bool within ``radius_px`` of the sheet's ``outline`` pixels (H, W) bool; its
+    DIFFERENT pixels in ``cls`` (H, W) uint8 become UNKNOWN (in place).
+
+    Along the outline neither the sheet's model nor the table's holds (the paper's edge, a pose
+    error of a pixel), and a line of DIFFERENT pixels follows it on both sides. That line is no
+    evidence of the object: it must not vote, and the candidate's closing must not bridge the object
+    to it (leave the band out of the closing: a wedge of the hull, up to 10 px beyond the object,
+    where its silhouette crosses the outline, and a spur of the mask along the line)."""
+    import cv2
+
+    r = int(radius_px)
+    if r <= 0 or not outline.any():
+        return np.zeros(outline.shape, bool)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    band = cv2.dilate(outline.astype(np.uint8), disc) > 0
+    cls[band & (cls == DIFFERENT)] = UNKNOWN
+    return band
+
+
+def drop_spurs(mask: np.ndarray, proj: np.ndarray, width_px: int = 5) -> np.ndarray:
+    """``mask`` (H, W) bool less its parts narrower than ``width_px`` (px, odd) where the projected
+    hull ``proj`` (H, W) bool is not that narrow.
+
+    The trim removes the board around the object; what it leaves of the hull's overshoot are lines
+    of pixels that fit neither the board nor its shadow: a print edge or a shadow's outline in a
+    contact shadow, the sheet's edge (1-2 px wide, up to 9 px long; dark s1 f8: the bottom 9 px
+    low). A thin part of the object is thin in the hull too and stays; one narrower than
+    ``width_px`` whose hull is ``width_px`` or wider (a wire, 2 px at 640 px width, under a hull
+    that overshoots it) goes too.
+    """
+    import cv2
+
+    if not mask.any() or width_px <= 1:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width_px), int(width_px)))
+    om = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, k) > 0
+    op = cv2.morphologyEx(proj.astype(np.uint8), cv2.MORPH_OPEN, k) > 0
+    cand = mask & ~om & op
+    if not cand.any():
+        return mask
+    # a candidate that joins two parts of the rest (the root of a thin part, where the body's hull
+    # is thick) is a bridge, not a spur: it stays
+    n_c, lab_c = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
+    _n_r, lab_r = cv2.connectedComponents((mask & ~cand).astype(np.uint8), connectivity=8)
+    near = cv2.dilate(lab_c.astype(np.uint16), np.ones((3, 3), np.uint8))  # (label ties: rare)
+    touch = (near > 0) & (lab_r > 0)
+    pairs = np.unique(np.stack([near[touch], lab_r[touch]], 1), axis=0)
+    n_parts = np.bincount(pairs[:, 0], minlength=n_c) if len(pairs) else np.zeros(n_c, np.int64)
+    drop = n_parts <= 1
+    drop[0] = False
+    return mask & ~drop[lab_c]
+
+
+def refine_edge_coverage(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, board_px: np.ndarray,
+                         min_contrast: float = 20.0, window: int = 5) -> np.ndarray:
+    """``mask`` (H, W) bool less its outline pixels that the object covers less than half.
+
+    A pixel at the object's outline mixes the object's colour and the board's; it differs from the
+    board (and so enters the mask) at a small coverage already, which puts the outline half a pixel
+    to a pixel outside the object's (and the box a pixel or two too large). For each outline pixel
+    (a 4-neighbour outside the mask) the object's colour is the mean of the mask pixels 2-4 px in,
+    the board's the lit board's prediction ``pred`` (H, W, 3) darkened by the shadow factor of the
+    ``board_px`` (H, W) bool pixels outside the mask around it (``window`` x ``window``); the
+    coverage is the pixel's colour projected on the line between the two. Pixels below one half
+    go, where both colours are measured and differ by at least ``min_contrast`` grey levels.
+    One pass (a pixel's inner neighbour is mostly covered). ``rgb`` (H, W, 3) uint8.
+    """
+    import cv2
+
+    if not mask.any():
+        return mask
+    img = rgb.astype(np.float32)
+    m8 = mask.astype(np.uint8)
+    d_in = cv2.distanceTransform(m8, cv2.DIST_L2, 3)
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    edge = mask & ~(cv2.erode(m8, cross, borderType=cv2.BORDER_CONSTANT, borderValue=1) > 0)
+    k = np.ones((window, window), np.float32)
+
+    def box(a):
+        return cv2.filter2D(a, -1, k, borderType=cv2.BORDER_CONSTANT)
+
+    ref = (mask & (d_in >= 2) & (d_in <= 4)).astype(np.float32)
+    n_o = box(ref)
+    obj = box(img * ref[..., None]) / np.maximum(n_o, 1e-6)[..., None]
+    bo = (board_px & ~mask).astype(np.float32)
+    n_b = box(bo)
+    s = box((img * pred).sum(-1) * bo) / np.maximum(box((pred * pred).sum(-1) * bo), 1e-6)
+    bg = pred * np.clip(s, 0.2, 1.1)[..., None]
+    dv = obj - bg
+    dd = (dv * dv).sum(-1)
+    alpha = ((img - bg) * dv).sum(-1) / np.maximum(dd, 1e-6)
+    drop = edge & (n_o >= 3) & (n_b >= 3) & (dd >= min_contrast ** 2) & (alpha < 0.5)
+    return mask & ~drop
+
+
 def label_board(
     images: dict[int, np.ndarray] | callable,
     im_ids: list[int],
@@ -919,14 +1047,21 @@ def label_board(
     sheets: dict[int, np.ndarray] = {}
     print_maps: dict[int, dict | None] = {}
     deep_trim: dict[int, np.ndarray] = {}  # board pixels trimmed at any depth (see trim_to_board)
+    table_board: dict[int, np.ndarray] = {}  # the table matching its prediction (ditto)
+    photometry: dict[int, Photometry | None] = {}
+    sheet0: dict[int, np.ndarray] = {}  # the sheet (without the table)
+    outline: dict[int, np.ndarray] = {}  # the pixels on the sheet's outline
     for im in wrap(im_ids, desc="board prediction"):
         rgb = get(im)
         refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
                                   cfg.supersample, _tex=tex)
         maps: dict = {}
         classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps)
+        photometry[im] = maps.pop("photometry", None)
         print_maps[im] = maps if cfg.open_holes and maps else None
         sheets[im] = cov > 0.999
+        sheet0[im] = sheets[im].copy()
+        outline[im] = (cov > 1e-3) & ~sheets[im]
     # frames that see too little of the shadow to measure its level take it from their neighbours
     for im, prior in shadow_priors(im_ids, extra, cfg).items():
         rgb = get(im)
@@ -935,6 +1070,7 @@ def label_board(
         maps = {}
         classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps,
                                                  shadow_prior=prior)
+        photometry[im] = maps.pop("photometry", None)
         print_maps[im] = maps if cfg.open_holes and maps else None
     ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
     for im in im_ids:
@@ -945,7 +1081,16 @@ def label_board(
         for im, (cls_t, pred_ok) in zip(im_ids, table_classes(get, im_ids, Ks, cam_from_board, spec, width, height,
                                                                sheets, reach, cfg, wrap)):
             classes[im] = np.where(pred_ok & ~sheets[im], cls_t, classes[im]).astype(np.uint8)
+            if cfg.trim_table_deep:
+                table_board[im] = table_sure_board(cls_t, pred_ok, sheets[im])
             sheets[im] = sheets[im] | pred_ok
+    no_close_0: dict[int, np.ndarray] | None = None
+    if cfg.outline_band_px > 0:
+        # Along the sheet's outline neither the sheet's nor the table's model holds (the edge of the
+        # paper, a pose error of a pixel): the DIFFERENT pixels there (a line 1-3 px either side of
+        # it) are no evidence, and the candidate's closing must not bridge the object to that line
+        # (a wedge of the hull, 10 px beyond the object, where its silhouette crosses the outline).
+        no_close_0 = {im: quiet_outline(classes[im], outline[im], cfg.outline_band_px) for im in im_ids}
     fitted = [im for im in im_ids if extra[im].get("board_fit")]
     if len(fitted) < 2:
         raise InputError(f"the board was found in only {len(fitted)} frame(s); the board method needs the "
@@ -954,7 +1099,8 @@ def label_board(
     carve_ids = _spread(fitted, cfg.max_carve_views)
     px_scale = width / 640.0
     band_px = None if cfg.trim_band_px is None else cfg.trim_band_px * px_scale
-    hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, print_maps=print_maps)
+    hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close_0,
+                        print_maps=print_maps)
     if cfg.table and cfg.resolve_ambiguous and any(a.any() for a in ambig.values()):
         # Ambiguous pixels (a shadow on uniform print, or a surface that looks like one): a shadow lies
         # on the plane, so the other views, warped through the plane where the first hull does not
@@ -980,14 +1126,15 @@ def label_board(
                 deep_trim[im] = weak[im]
         log.info("object surface that passes for a shadow: %.4f of the hulls' interiors", shadow_like)
         if cfg.weak_tolerance is None:
-            hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, print_maps=print_maps)
+            hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close_0,
+                                print_maps=print_maps)
         else:
             # The ambiguous pixels left are weak evidence of board (a shadow, or a surface that looks
             # like one, which the plane prediction cannot refute where the same plane point is in
             # shadow in the other views too): they carve only where many views agree (a shadow is
             # there in many views, a dark surface over it in few), and give no vote otherwise.
             strict = {im: np.where(weak[im], UNKNOWN, classes[im]).astype(np.uint8) for im in im_ids}
-            no_close = {im: weak[im] | refuted[im] for im in im_ids}
+            no_close = {im: weak[im] | refuted[im] | (no_close_0[im] if no_close_0 else False) for im in im_ids}
             h_strict = _carve_board(strict, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close,
                                     print_maps=print_maps)
             h_loose = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale,
@@ -1000,10 +1147,22 @@ def label_board(
     for im in wrap(im_ids, desc="back-projection"):
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
         board_px = classes[im] == BOARD
-        m = _clean(trim_to_board(P, board_px, band_px, deep_trim.get(im)), cfg.min_component_px)
+        sure = deep_trim.get(im)
+        if im in table_board:
+            sure = table_board[im] if sure is None else sure | table_board[im]
+        m = _clean(trim_to_board(P, board_px, band_px, sure), cfg.min_component_px)
         fl = []
         if cfg.refine_off_model and m.any():
             m = _clean(refine_off_model(get(im), m, classes[im], cfg.off_model_band_px * px_scale),
+                       cfg.min_component_px)
+        if cfg.spur_px > 1 and m.any():
+            m = _clean(drop_spurs(m, P, int(round(cfg.spur_px * px_scale)) | 1), cfg.min_component_px)
+        if cfg.edge_coverage and m.any() and photometry.get(im) is not None:
+            refl, _cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
+                                       cfg.supersample, _tex=tex)
+            A, C = photometry[im].maps(width, height)
+            pred = np.maximum(A, 1.0) * refl[..., None] + C
+            m = _clean(refine_edge_coverage(get(im), m, pred, board_px & sheet0[im], cfg.edge_min_contrast),
                        cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine

@@ -480,3 +480,111 @@ def test_object_shadow_like_counts_the_deep_interior_only():
     sheets[0] = _box((80, 80), 0, 40, 0, 80)
     assert object_shadow_like(sil, amb, sheets, 12.0) > 100 / inner  # off the sheet: not counted
     assert object_shadow_like({0: np.zeros((80, 80), bool)}, amb, sheets, 12.0) == 0.0
+
+
+def _disc_coverage(shape, cy: float, cx: float, r: float, ss: int = 8) -> np.ndarray:
+    """(H, W) float fraction of each pixel inside the disc (centre, radius px), ``ss`` x ``ss`` samples."""
+    H, W = shape
+    o = (np.arange(ss) + 0.5) / ss - 0.5
+    ys = np.arange(H)[:, None, None, None] + o[None, None, :, None]
+    xs = np.arange(W)[None, :, None, None] + o[None, None, None, :]
+    return (((ys - cy) ** 2 + (xs - cx) ** 2) <= r * r).mean(axis=(2, 3))
+
+
+def test_edge_coverage_drops_the_outline_pixels_the_object_covers_less_than_half():
+    """A disc on lit and on shadowed board, anti-aliased like a camera image: the mask of every pixel
+    that differs from the board at all reaches half a pixel to a pixel too far (the box 2 px too
+    large); the coverage test keeps the pixels covered at least about half."""
+    from nerfpose.labeling.board_method import refine_edge_coverage
+    from nerfpose.labeling.hull import mask_iou
+    from nerfpose.labeling.scene import mask_box
+
+    shape = (80, 120)
+    rng = np.random.default_rng(0)
+    pred = np.full(shape + (3,), 215.0, np.float32)
+    pred[:, 60:] = 40.0  # the right half of the board is black print
+    shade = np.ones(shape, np.float32)
+    shade[40:] = 0.55  # its lower half in shadow
+    obj = np.array([40.0, 150.0, 90.0], np.float32)
+    for cy, cx in ((30.3, 30.6), (52.7, 88.2)):
+        cov = _disc_coverage(shape, cy, cx, 14.4)
+        img = cov[..., None] * obj + (1 - cov[..., None]) * pred * shade[..., None]
+        img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        loose = cov > 0.05  # any pixel that differs from the board
+        truth = cov >= 0.5
+        board_px = ~loose
+        out = refine_edge_coverage(img, loose, pred, board_px)
+        assert (loose & (cov < 0.35)).sum() > 20
+        assert (out & (cov < 0.35)).sum() <= 2 and not (cov[loose & ~out] >= 0.65).any()
+        assert np.abs(np.subtract(mask_box(out), mask_box(truth))).max() <= 1
+        assert mask_iou(out, truth) > mask_iou(loose, truth) + 0.03
+        assert mask_iou(out, truth) > 0.97
+    # no contrast between object and board: nothing to tell, the mask stays
+    img = pred.astype(np.uint8)
+    assert np.array_equal(refine_edge_coverage(img, loose, pred, board_px), loose)
+
+
+def test_outline_line_neither_votes_nor_bridges_the_closing():
+    """A line of DIFFERENT pixels along the sheet's outline, touching the object's silhouette: it
+    becomes UNKNOWN, and with the band left out of the closing no wedge joins the object to it."""
+    from nerfpose.labeling.board_method import BOARD, DIFFERENT, UNKNOWN, close_candidate, quiet_outline
+
+    shape = (90, 120)
+    cls = np.full(shape, BOARD, np.uint8)
+    cls[20:70, 30:60] = DIFFERENT  # the object, its lower part beyond the sheet's outline at row 60
+    outline = _box(shape, 60, 61, 0, 120)
+    cls[58:63] = np.where(cls[58:63] == BOARD, DIFFERENT, cls[58:63])  # the line, 2 px either side
+    cls[61:] = np.where(cls[61:] == BOARD, UNKNOWN, cls[61:])  # the table, not modelled here
+    plain = close_candidate(cls != BOARD, 21)
+    assert plain[56, 62] and plain[57, 66]  # the closing fills the corner between object and line
+    c2 = cls.copy()
+    band = quiet_outline(c2, outline, 2)
+    assert band[58:63].all() and not band[57].any() and not band[63].any()
+    assert (c2[58:63, 60:] == UNKNOWN).all() and (c2[20:58, 30:60] == DIFFERENT).all()
+    out = close_candidate(c2 != BOARD, 21, exclude=band)
+    assert not out[56, 62] and not out[57, 66] and out[20:58, 30:60].all()
+    assert not quiet_outline(c2.copy(), np.zeros(shape, bool), 2).any()
+
+
+def test_table_that_matches_its_prediction_is_trimmed_at_any_depth():
+    """The hull overshoots the object by 15 px, into the table behind it (the cap above a mug's rim
+    in a low view) and, lower down, onto the sheet: the table that the other views predict is
+    trimmed however deep, board-like pixels on the sheet only within the band."""
+    from nerfpose.labeling.board_method import BOARD, DIFFERENT, UNKNOWN, table_sure_board, trim_to_board
+
+    shape = (100, 100)
+    obj = _box(shape, 30, 90, 30, 70)
+    proj = _box(shape, 15, 90, 15, 70)  # 15 px too high and too far left
+    sheet = _box(shape, 50, 100, 0, 100)  # the sheet below row 50, the table above
+    pred_ok = ~sheet
+    table_cls = np.where(pred_ok, BOARD, UNKNOWN).astype(np.uint8)
+    table_cls[obj] = DIFFERENT
+    table_cls[0:5] = UNKNOWN  # the wall
+    board = ~obj  # both the table and the sheet look like board around the object
+    sure = table_sure_board(table_cls, pred_ok, sheet)
+    assert sure[20, 50] and not sure[60, 20] and not sure[2, 50] and not sure[40, 50]
+    old = trim_to_board(proj, board, band_px=6.0)
+    assert old[25, 50] and old[60, 25]  # beyond the band: kept
+    new = trim_to_board(proj, board, band_px=6.0, sure_px=sure)
+    assert not new[16, 50] and not new[25, 50] and not new[40, 20]  # the table: gone at any depth
+    assert new[60, 25] and not new[60, 17]  # on the sheet, only the band
+    assert new[obj].all()
+
+
+def test_spurs_in_the_hulls_overshoot_go_thin_parts_of_the_hull_stay():
+    """What the trim leaves of the hull's overshoot below the object, a line 1-2 px wide along a
+    print edge in its shadow, goes; a thin part of the object (a wire 3 px wide, thin in the hull
+    too) stays, and so does the body."""
+    from nerfpose.labeling.board_method import drop_spurs
+
+    shape = (100, 100)
+    body = _box(shape, 20, 60, 20, 70)
+    proj = _box(shape, 20, 72, 18, 72)  # the hull, 12 px too low
+    spur = _box(shape, 60, 69, 40, 42)  # 2 px wide, 9 px long
+    wire = _box(shape, 35, 38, 70, 95)  # 3 px wide, the hull about as thin around it
+    proj = proj | _box(shape, 35, 39, 70, 96)
+    mask = body | spur | wire
+    out = drop_spurs(mask, proj, 5)
+    assert not out[62:69].any() and out[spur].sum() <= 2  # (the opening keeps where it meets the body)
+    assert out[wire].all() and out[body].sum() >= body.sum() - 8  # (the opening rounds the corners)
+    assert np.array_equal(drop_spurs(mask, proj, 1), mask)

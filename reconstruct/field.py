@@ -238,18 +238,33 @@ class GridField(torch.nn.Module):
         opacity ``1 - Phi(f_min) / Phi(f_start)``: 0.5 where it touches it, whatever the curvature
         (VolSDF's Laplace density puts that contour 2-3 ``beta`` outside a curved surface, a grazing
         chord being long)."""
+        return self.section_depth_and_gap(pts, d, step)[0]
+
+    def section_depth_and_gap(self, pts: torch.Tensor, d: torch.Tensor, step: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`section_depth` (P,) and the signed distance (P,) mm of the section's nearer end to the
+        surface, ``f - |h|`` (for leaving out samples far from it)."""
         b = self.sdf_beta_mm
         f, g = self.sdf(pts)
         h = 0.5 * step * (g * d).sum(-1)
-        return (F.logsigmoid((f - h) / b) - F.logsigmoid((f + h) / b)).clamp_min(0)
+        return (F.logsigmoid((f - h) / b) - F.logsigmoid((f + h) / b)).clamp_min(0), f - h.abs()
+
+    @property
+    def sdf_band_mm(self) -> float:
+        """Half-width (mm) of the band around a signed-distance field's zero set that its occupancy grid
+        keeps: 0.87 voxel (a sample lies within half a voxel's diagonal of its voxel's centre) plus 7.5
+        ``beta`` (renders leave out the samples more than ``render.SDF_KEEP_BETA`` = 7 beta outside, and 7
+        beta inside the transmittance is below 1e-3), plus a third of a voxel for the surface's motion
+        between occupancy updates (``train.SURFACE_OCC_EVERY`` steps of at most ``surface_lr``)."""
+        return 1.2 * self.voxel_mm + 7.5 * self.sdf_beta_mm
 
     @property
     def sample_step_mm(self) -> float:
-        """Default distance between samples along a ray: half a voxel; a quarter for a signed-distance
-        field (NeuS's section opacities integrate the surface exactly whatever the step, since the
-        transmittance telescopes to ``Phi(f_end) / Phi(f_start)``; the step only sets where along the ray
-        the colour is read, here to within an eighth of a voxel)."""
-        return 0.5 * self.voxel_mm if self.sdf_beta_mm is None else 0.25 * self.voxel_mm
+        """Default distance between samples along a ray: half a voxel, for a density and for a
+        signed-distance field (NeuS's section opacities integrate the surface exactly whatever the step,
+        since the transmittance telescopes to ``Phi(f_end) / Phi(f_start)``; the step only sets where
+        along the ray the colour is read. Blob's surface stage, 300 steps: a quarter voxel gave 28.15 dB
+        held-out at 15.4 samples per ray, half a voxel 28.11 dB at 8.4)."""
+        return 0.5 * self.voxel_mm
 
     # ---- geometry of the grid
     @property
@@ -309,8 +324,13 @@ class GridField(torch.nn.Module):
         return idx, w
 
     # ---- queries
-    def query(self, pts: torch.Tensor, rgb: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Density (P,) 1/mm and colour (P, 3) at points (P, 3) mm (NeRF frame); zero outside the box."""
+    def query(self, pts: torch.Tensor, rgb: bool = True) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Density (P,) 1/mm and colour (P, 3) at points (P, 3) mm (NeRF frame); zero outside the box.
+        A signed-distance field with a separate colour grid returns no density (None): its renders read
+        the distance through :meth:`section_depth`."""
+        if rgb and self.is_sdf and self.colour is not None:
+            cidx, cw = self._corners(pts, colour=True)
+            return None, torch.sigmoid((self.gather(cidx, colour=True) * cw[..., None]).sum(1))
         idx, w = self._corners(pts)
         if rgb and self.colour is None:
             v = (self.gather(idx) * w[..., None]).sum(1)
@@ -399,7 +419,15 @@ class GridField(torch.nn.Module):
     def update_occupancy(self, alpha_thr: float = 1e-3, dilate: int = 1, interior: int = 2) -> float:
         """Occupancy = voxels whose alpha over one voxel exceeds ``alpha_thr``, dilated by ``dilate``,
         minus the deep interior (voxels ``interior`` voxels inside a region of optical depth > 5 per
-        voxel, which no ray reaches with transmittance above 1e-4); returns the fill ratio."""
+        voxel, which no ray reaches with transmittance above 1e-4); returns the fill ratio.
+
+        A signed-distance field: the voxels within ``sdf_band_mm`` of its zero set (the others hold
+        no opacity a sample could see: see :attr:`sdf_band_mm`)."""
+        if self.is_sdf:
+            f = self.values[:, 0].view(self._shape)
+            self.occ = f.abs() < self.sdf_band_mm
+            self._update_coarse()
+            return float(self.occ.float().mean())
         sd = self.sigma_grid() * self.voxel_mm
         occ = (sd > -math.log1p(-alpha_thr)).float()[None, None]
         if dilate:

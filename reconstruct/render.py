@@ -111,23 +111,31 @@ def _candidates(o, d, near, far, field: GridField, step: float, generator: torch
     return ray[valid], t[valid]
 
 
+#: Samples of a signed-distance field whose section lies more than this many ``beta`` outside the
+#: surface are left out (with those that hold no opacity: a ray leaving the surface): NeuS's
+#: transmittance telescopes to ``Phi(f) / Phi(f_start)``, so a ray loses at most
+#: ``1 - sigmoid(SDF_KEEP_BETA)`` (0.09 %) of its light before reaching that distance, however grazing;
+#: on blob's surface stage two thirds of the samples were left out.
+SDF_KEEP_BETA = 7.0
+
+
 def _packed(o, d, near, far, field: GridField, step: float, generator, t_cut: float):
-    """Packed sample (ray ids (S,), distances t (S,)) in front of transmittance ``t_cut``."""
+    """Packed sample (ray ids (S,), distances t (S,)) in front of transmittance ``t_cut``; for a
+    signed-distance field, only the samples within ``SDF_KEEP_BETA`` of the surface that hold opacity."""
     ray, t = _candidates(o.detach(), d.detach(), near, far, field, step, generator)
-    if t_cut > 0 and len(t):
+    if (t_cut > 0 or field.is_sdf) and len(t):
         with torch.no_grad():
             pts = o.detach()[ray] + t[:, None] * d.detach()[ray]
-            tau = _segment_excl_cumsum(_depths(field, pts, d.detach()[ray], step), ray)
-            keep = tau < -np.log(t_cut)
+            if field.is_sdf:
+                sd, gap = field.section_depth_and_gap(pts, d.detach()[ray], step)
+                keep = (sd > 0) & (gap < SDF_KEEP_BETA * field.sdf_beta_mm)
+            else:
+                sd = field.query(pts, rgb=False)[0] * step
+                keep = torch.ones_like(sd, dtype=torch.bool)
+            if t_cut > 0:
+                keep &= _segment_excl_cumsum(sd, ray) < -np.log(t_cut)
             ray, t = ray[keep], t[keep]
     return ray, t
-
-
-def _depths(field: GridField, pts: torch.Tensor, d: torch.Tensor, step: float) -> torch.Tensor:
-    """Optical depth (S,) of the samples' ray sections (no gradient; see ``GridField.section_depth``)."""
-    if field.is_sdf:
-        return field.section_depth(pts, d, step)
-    return field.query(pts, rgb=False)[0] * step
 
 
 def _scale_grad(x: torch.Tensor, k: float) -> torch.Tensor:
@@ -157,8 +165,9 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     R = o.shape[0]
     ray, t = _packed(o, d, near, far, field, step, generator, t_cut)
     pts = o[ray] + t[:, None] * d[ray]
-    sigma, col = field.query(pts, rgb=rgb)
-    sd = field.section_depth(pts, d[ray], step) if field.is_sdf else sigma * step
+    sd = field.section_depth(pts, d[ray], step) if field.is_sdf else None
+    sigma, col = field.query(pts, rgb=rgb) if rgb or sd is None else (None, None)
+    sd = sigma * step if sd is None else sd
     trans = torch.exp(-_segment_excl_cumsum(sd, ray))
     w = trans * (1 - torch.exp(-sd))
     zeros = torch.zeros(R, dtype=w.dtype, device=w.device)

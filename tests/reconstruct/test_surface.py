@@ -38,7 +38,7 @@ def test_signed_distance_grid_of_a_sphere_mesh():
 def test_sdf_opacity_is_one_half_where_a_ray_touches_the_surface():
     f = _sphere_field()
     step = f.sample_step_mm
-    assert abs(step - 0.25 * f.voxel_mm) < 1e-9
+    assert abs(step - 0.5 * f.voxel_mm) < 1e-9
     # Rays along +z at distance rho from the axis: tangent to the sphere at rho = 20.
     rho = torch.tensor([0.0, 10.0, 19.0, 19.9, 20.0, 20.1, 21.0])
     o = torch.stack([rho, torch.zeros_like(rho), torch.full_like(rho, -100.0)], -1)
@@ -52,6 +52,32 @@ def test_sdf_opacity_is_one_half_where_a_ray_touches_the_surface():
     assert op[3] > 0.5 > op[5]
     # Frontal ray: the expected depth is the surface (t = 80 for the axis ray), within a tenth of a voxel.
     assert abs(float(b.dist[0] / b.opacity[0]) - 80.0) < 0.1
+
+
+def test_sdf_band_and_sample_pruning_keep_the_render(monkeypatch):
+    """The occupancy band around the zero set and the left-out faint samples change the render by less
+    than 0.3 % opacity / 0.3 % colour, with a fraction of the samples of the full march."""
+    import nerfpose.reconstruct.render as R
+
+    f = _sphere_field(beta_vox=0.33)
+    with torch.no_grad():
+        f.colour[:] = torch.randn(f.colour.shape, generator=torch.Generator().manual_seed(0))
+    gen = torch.Generator().manual_seed(1)
+    n = 2000  # rays from a camera 100 mm away, through the sphere and past its silhouette
+    o = torch.tensor([[0.0, 0.0, -100.0]]).expand(n, -1).contiguous()
+    tgt = torch.cat([(torch.rand(n, 2, generator=gen) - 0.5) * 50, torch.zeros(n, 1)], -1)
+    d = (tgt - o) / (tgt - o).norm(dim=-1, keepdim=True)
+    near, far = torch.full((n,), 60.0), torch.full((n,), 140.0)
+    assert 0.05 < f.occ.float().mean() < 0.5  # a band, not the box
+    with torch.no_grad():
+        b = render_rays(f, o, d, near, far, f.sample_step_mm)
+        monkeypatch.setattr(R, "SDF_KEEP_BETA", float("inf"))
+        f.occ = torch.ones_like(f.occ)
+        f._update_coarse()
+        full = render_rays(f, o, d, near, far, f.sample_step_mm)
+    assert (b.opacity - full.opacity).abs().max() < 3e-3
+    assert (b.rgb - full.rgb).abs().max() < 3e-3
+    assert b.n_samples < 0.3 * full.n_samples, (b.n_samples, full.n_samples)
 
 
 def test_sdf_field_mesh_is_its_zero_set():

@@ -13,7 +13,7 @@ Also: the centre ablation (initial object centre 20 mm off) and the frame-rule c
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/reconstruct_quality.py [--objects blob box ...] [--iters N]
         [--threads 2] [--quick] [--lego] [--no-ablation] [--no-frame-check] [--work DIR]
-        [--set surface_at=0.7 ...]   (ReconstructConfig overrides, e.g. the surface stage)
+        [--set surface_at=0.5 ...]   (ReconstructConfig overrides; surface_at=none: no surface stage)
 """
 
 from __future__ import annotations
@@ -329,8 +329,9 @@ def run_lego(work: Path, iters: int) -> None:
     # 16 views of a concave, frame-filling object: colour must shape the geometry (rgb_geometry_grad 1),
     # a finer last grid (1 voxel per 0.7 px), a total-variation prior for the unseen directions, and a
     # 16x density unit (sharp surfaces: 3000 steps 24.98 -> 25.85 dB).
+    # The surface stage is not measured on lego (its thin parts and 16 views): off.
     cfg = ReconstructConfig(iters=iters, board_clip_mm=None, appearance="none", rgb_geometry_grad=1.0,
-                            grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4, density_scale=16.0)
+                            grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4, density_scale=16.0, surface_at=None)
     res = reconstruct(scene_dir, out=work / "lego_rec", cfg=cfg, im_ids=train_ids, overwrite=True, nocs=False,
                       previews=0, max_size=None)
     rec = res.rec
@@ -374,7 +375,9 @@ PSNR_NOTE = ("PSNR (dB, held-out capture frames, object mask; object over the su
 
 
 def _value(v: str):
-    """A --set value: a number, a tuple of numbers (``40,80,128``) or a string."""
+    """A --set value: a number, a tuple of numbers (``40,80,128``), ``none`` (None) or a string."""
+    if v.lower() in ("none", "null"):
+        return None
     try:
         return tuple(float(x) if "." in x else int(x) for x in v.split(",")) if "," in v else \
             (float(v) if "." in v or "e" in v else int(v))

@@ -53,6 +53,12 @@ from nerfpose.reconstruct.scene import SceneData
 log = logging.getLogger(__name__)
 
 
+#: Steps between the surface stage's occupancy updates (a threshold of the distance grid, about a
+#: millisecond): the distance's Adam steps (``surface_lr``, 0.044 voxel) move the surface by at most
+#: 0.18 voxel in that time, within the band's allowance (``GridField.sdf_band_mm``).
+SURFACE_OCC_EVERY = 4
+
+
 @dataclass
 class ReconstructConfig:
     """Training settings (one dataclass; the CLI and YAML hold the same fields)."""
@@ -132,33 +138,42 @@ class ReconstructConfig:
     points into the table). None: no clip (objects not resting on the world plane)."""
     centre_offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Added to the initial object centre (world mm): the centre ablation."""
-    surface_at: float | None = None
-    """Fraction of ``iters`` at which the density becomes a surface (None, the default: never; 0.7 is the
-    setting measured below): its calibrated level
-    set (the mesh the export would extract) turns into a signed-distance field with VolSDF's density
-    (``GridField(sdf_beta_mm=...)``), a ``surface_colour_upsample`` times finer colour grid and the
-    per-frame appearance kept, and the remaining steps move that surface and its colours with the
-    colour and mask losses at full colour gradient, ``surface_pixel_samples`` rays per pixel (P0 fixed).
+    surface_at: float | None = 0.7
+    """Fraction of ``iters`` at which the density becomes a surface (None: never, the density is the
+    model): its calibrated level set (the mesh the export would extract) turns into a
+    signed-distance field rendered with NeuS's unbiased section opacities (``GridField(sdf_beta_mm=...)``),
+    a ``surface_colour_upsample`` times finer colour grid and the per-frame appearance kept, and the
+    remaining steps move that surface and its colours with the colour and mask losses at full colour
+    gradient, ``surface_pixel_samples`` rays per pixel, rays from the pixels near the masks (P0 fixed).
     A volume density blends each pixel's colour over a depth range, so the texture is registered across
     views only as well as that blur allows, and its level set (the mesh) sits where the masks put it,
     a few tenths of a millimetre off the true surface in places (measured on blob: mean |error| 0.25 mm,
     p90 0.57 mm); baking the colour onto that mesh gives 25.8 dB held-out where the GT mesh gives 30.0.
-    The sharp surface lets the colour loss place the geometry. Measured (blob, from the 1000-step density
-    fit, 300 surface steps, 9 held-out views, test-time shading fit): masked PSNR 28.2 dB, IoU 0.994;
-    cylinder 27.0 dB. Off by default until the other objects are measured; the stage costs about as much
-    wall time as the density stages (4096 rays of ~23 samples per step)."""
+    The sharp surface lets the colour loss place the geometry. Measured (benchmarks/reconstruct_quality.py,
+    1000 steps, the last 300 in the surface stage, 25 held-out views, test-time shading fit; 2 threads):
+    masked PSNR blob 29.3, box 30.4, cylinder 29.5, dark 32.5, mug (thin) 28.1 dB (density alone: blob
+    24.4), IoU 0.993-0.995, chamfer 0.16-0.64 % of the diameter; fits 134-166 s (the mug 246 s with
+    another process on the machine). Only the band of the zero set is sampled (about 9 samples per ray:
+    ``GridField.sdf_band_mm``, ``render.SDF_KEEP_BETA``)."""
     surface_beta: tuple[float, float] = (0.33, 0.11)
-    """VolSDF sharpness ``beta`` at the start and at the end of the surface stage (geometric in between),
-    in voxels of the last grid (samples every quarter voxel: ``GridField.sample_step_mm``)."""
+    """NeuS sharpness ``beta`` (the logistic scale of the opacity, mm) at the start and at the end of the
+    surface stage (geometric in between), in voxels of the last grid."""
     surface_colour_upsample: int = 2
     """The surface stage's colour grid voxels are this many times smaller than the density grid's."""
     surface_pixel_samples: int = 4
     """Rays per pixel in the surface stage (and in renders of the surface): a sharp surface with a fine
     texture must be integrated over the pixel's area as the camera does."""
-    surface_lr: float = 0.011
-    """Adam step of the signed distance in the surface stage, in voxels (decays tenfold over the stage)."""
+    surface_lr: float = 0.044
+    """Adam step of the signed distance in the surface stage, in voxels (decays tenfold over the stage).
+    Cylinder, 300 surface steps: 0.011 / 0.022 / 0.044 voxel gave 27.35 / 29.18 / 29.54 dB held-out (0.011
+    with 600 steps: 29.81): the surface must travel tenths of a millimetre."""
     surface_lr_colour: float = 0.3
     """Adam step of the surface stage's colour logits (decays tenfold over the stage)."""
+    surface_w_tv_rgb: float = 3e-4
+    """Weight of the total-variation prior on the colour logits in the surface stage (``w_tv_rgb`` of the
+    density stages is not used there, nor ``w_tv``: the distance is not smoothed). The 2x finer colour
+    grid is not pinned down everywhere by 1.25 mm pixels: on the cylinder (300 surface steps, SDF step
+    0.044 voxel) 29.54 dB held-out with it, 28.87 without."""
     surface_views: int = 36
     """Views (evenly spaced) whose masks calibrate the mesh's surface level (0: fixed alpha 0.25)."""
     seed: int = 0
@@ -190,7 +205,7 @@ class ReconstructConfig:
             last = self.stage_at[len(self.grid) - 1] if len(self.stage_at) >= len(self.grid) else 0.0
             if not last < self.surface_at:
                 raise InputError(f"surface_at ({self.surface_at}) must come after the last grid stage ({last})",
-                                 field="surface_at")
+                                 field="surface_at", hint="set surface_at later, or to null (no surface stage)")
         if self.appearance not in ("lambert", "none"):
             raise InputError(f"appearance must be 'lambert' or 'none', got {self.appearance!r}", field="appearance")
 
@@ -492,6 +507,8 @@ class Reconstructor:
             self.field.update_occupancy()
             if self.appearance is not None:
                 self.field.update_normals()
+        elif surface and self.it % SURFACE_OCC_EVERY == 0:  # the band follows the moving surface
+            self.field.update_occupancy()
         self.field.clear_grads()
         if self.appearance is not None:
             for g in self.opt_app.param_groups:
@@ -519,8 +536,9 @@ class Reconstructor:
         cerr = self.centre_error()
         l_centre = (cerr ** 2).mean()
         loss = l_rgb + cfg.w_mask * l_mask + cfg.w_centre * l_centre.float()
-        if cfg.w_tv > 0 or cfg.w_tv_rgb > 0:
-            loss = loss + self.tv_loss()
+        w_tv, w_tv_rgb = (0.0, cfg.surface_w_tv_rgb) if surface else (cfg.w_tv, cfg.w_tv_rgb)
+        if w_tv > 0 or w_tv_rgb > 0:
+            loss = loss + self.tv_loss(w_tv, w_tv_rgb)
         if self.appearance is not None:
             loss = loss + cfg.w_app_reg * self.appearance.reg()
             self.opt_app.zero_grad()
@@ -597,9 +615,12 @@ class Reconstructor:
         self._make_optimisers()
         log.debug("surface stage: %d vertices, beta %.3f mm", len(v), new.sdf_beta_mm)
 
-    def tv_loss(self) -> torch.Tensor:
-        """The weighted total variation of the logits over random occupied voxels (see ``w_tv``)."""
+    def tv_loss(self, w_tv: float | None = None, w_tv_rgb: float | None = None) -> torch.Tensor:
+        """The weighted total variation of the logits over random occupied voxels (see ``w_tv``; the
+        weights default to ``cfg.w_tv`` and ``cfg.w_tv_rgb``). A zero weight reads nothing."""
         f, cfg = self.field, self.cfg
+        w_tv = cfg.w_tv if w_tv is None else w_tv
+        w_tv_rgb = cfg.w_tv_rgb if w_tv_rgb is None else w_tv_rgb
         if getattr(self, "_tv_occ", (None,))[0] is not f.occ:  # the occupancy grid is replaced on update
             self._tv_occ = (f.occ, torch.nonzero(f.occ.view(-1))[:, 0])
         occ = self._tv_occ[1]
@@ -609,12 +630,14 @@ class Reconstructor:
         nz, ny, nx = f.shape
         x, y, z = sel % nx, (sel // nx) % ny, sel // (nx * ny)
         sep = f.colour is not None
-        w = torch.tensor([cfg.w_tv] + ([] if sep else [cfg.w_tv_rgb] * 3), device=self.device)
-        nbs = [torch.where(ok, sel + stride, sel)  # no neighbour at the far faces: zero difference
-               for ok, stride in ((x + 1 < nx, 1), (y + 1 < ny, nx), (z + 1 < nz, nx * ny))]
-        rows = f.gather(torch.stack([sel] + nbs, -1))[..., :len(w)]  # (N, 4 voxels, channels)
-        tv = (((rows[:, 1:] - rows[:, :1]) ** 2) * w).sum(-1).sum(-1).mean()
-        if sep and cfg.w_tv_rgb > 0:  # the colour grid: the same voxels' corners at its resolution
+        tv = torch.zeros((), device=self.device)
+        if w_tv > 0 or not sep:
+            w = torch.tensor([w_tv] + ([] if sep else [w_tv_rgb] * 3), device=self.device)
+            nbs = [torch.where(ok, sel + stride, sel)  # no neighbour at the far faces: zero difference
+                   for ok, stride in ((x + 1 < nx, 1), (y + 1 < ny, nx), (z + 1 < nz, nx * ny))]
+            rows = f.gather(torch.stack([sel] + nbs, -1))[..., :len(w)]  # (N, 4 voxels, channels)
+            tv = (((rows[:, 1:] - rows[:, :1]) ** 2) * w).sum(-1).sum(-1).mean()
+        if sep and w_tv_rgb > 0:  # the colour grid: the same voxels' corners at its resolution
             k = f.colour_upsample
             cz, cy, cx = f.colour_shape
             jitter = torch.randint(k, (3, len(sel)), generator=self.gen, device=self.device)
@@ -624,7 +647,7 @@ class Reconstructor:
             nbs = [torch.where(ok, c0 + stride, c0) for ok, stride in
                    ((X + 1 < cx, 1), (Y + 1 < cy, cx), (Z + 1 < cz, cx * cy))]
             rows = f.gather(torch.stack([c0] + nbs, -1), colour=True)
-            tv = tv + cfg.w_tv_rgb * ((rows[:, 1:] - rows[:, :1]) ** 2).sum(-1).sum(-1).mean()
+            tv = tv + w_tv_rgb * ((rows[:, 1:] - rows[:, :1]) ** 2).sum(-1).sum(-1).mean()
         return tv
 
     def _pose_step(self, decay: float) -> None:

@@ -31,13 +31,13 @@ TINY = dict(grid=(24, 64), stage_at=(0.0, 0.4), occ_every=16, rays=2048, hull_re
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """A 20-view 160x120 blob scene, 4 held-out views, fitted for 240 steps."""
+    """A 20-view 160x120 blob scene, 4 held-out views, fitted for 240 steps (density only)."""
     torch.set_num_threads(1)
     d = tmp_path_factory.mktemp("tiny")
     mesh, board_from_obj, K, cams = make_scene(d / "train" / "000001", "blob", n_views=20, width=160, height=120)
     held = hemisphere_cams(4, 300.0, board_from_obj[:3, 3], seed=7, elev=(25.0, 60.0))
     write_scene(d / "held" / "000001", mesh, board_from_obj, held, K, 160, 120)
-    rec = Reconstructor(load_scene(d / "train" / "000001"), ReconstructConfig(iters=240, **TINY))
+    rec = Reconstructor(load_scene(d / "train" / "000001"), ReconstructConfig(iters=240, surface_at=None, **TINY))
     t = time.perf_counter()
     rec.fit()
     return {"dir": d, "rec": rec, "held": load_scene(d / "held" / "000001"), "fit_s": time.perf_counter() - t,
@@ -454,6 +454,35 @@ def test_tv_prior_smooths_and_leaves_constant_fields_alone(tmp_path):
     before = float(rec2.tv_loss().detach())
     rec2.fit()
     assert np.isfinite(before) and float(rec2.tv_loss().detach()) < before
+
+
+def test_surface_stage_smooths_the_colour_grid_only(tmp_path):
+    """In the surface stage the prior is ``surface_w_tv_rgb`` on the colour logits: the distance (channel
+    0) is never read by it (no rows of the value grid), the colour grid is."""
+    torch.set_num_threads(1)
+    make_scene(tmp_path / "s", "box", n_views=8, width=96, height=72)
+    scene = load_scene(tmp_path / "s")
+    cfg = ReconstructConfig(iters=10, grid=(12, 20), stage_at=(0.0, 0.5), occ_every=5, rays=512, hull_res=24,
+                            tv_voxels=4096, surface_at=0.7, surface_w_tv_rgb=1.0)
+    rec = Reconstructor(scene, cfg)
+    rec.fit(until=7)
+    rec.step()  # the switch to the signed distance, with the prior on
+    assert rec.field.is_sdf and rec.field.colour is not None
+    rec.field.clear_grads()
+    with torch.no_grad():
+        rec.field.colour.copy_(torch.randn(rec.field.colour.shape, generator=torch.Generator().manual_seed(0)))
+    tv = rec.tv_loss(0.0, cfg.surface_w_tv_rgb)
+    assert float(tv.detach()) > 1.0
+    tv.backward()
+    dist_rows = rec.field.take_grads()
+    assert dist_rows is None or len(dist_rows[0]) == 0
+    got = rec.field.take_grads(colour=True)
+    assert got is not None and got[1].abs().sum() > 0
+    # and the stage's steps lower the colour roughness (prior weight 1 against the colour loss)
+    before = float(rec.tv_loss(0.0, 1.0).detach())
+    rec.field.clear_grads()
+    rec.fit()
+    assert float(rec.tv_loss(0.0, 1.0).detach()) < before
 
 
 def test_fine_colour_grid_resume_and_sparse_update(tmp_path):

@@ -151,9 +151,8 @@ class ReconstructConfig:
     p90 0.57 mm); baking the colour onto that mesh gives 25.8 dB held-out where the GT mesh gives 30.0.
     The sharp surface lets the colour loss place the geometry. Measured (benchmarks/reconstruct_quality.py,
     1000 steps, the last 300 in the surface stage, 25 held-out views, test-time shading fit; 2 threads):
-    masked PSNR blob 29.3, box 30.4, cylinder 29.5, dark 32.5, mug (thin) 28.1 dB (density alone: blob
-    24.4), IoU 0.993-0.995, chamfer 0.16-0.64 % of the diameter; fits 134-166 s (the mug 246 s with
-    another process on the machine). Only the band of the zero set is sampled (about 9 samples per ray:
+    masked PSNR blob 29.3, box 30.4, cylinder 29.5, dark 32.5, mug (thin) 28.1, fuze 30.9 dB (density
+    alone: blob 24.4), IoU 0.991-0.995, chamfer 0.16-0.64 % of the diameter; fits 123-166 s. Only the band of the zero set is sampled (about 9 samples per ray:
     ``GridField.sdf_band_mm``, ``render.SDF_KEEP_BETA``)."""
     surface_beta: tuple[float, float] = (0.33, 0.11)
     """NeuS sharpness ``beta`` (the logistic scale of the opacity, mm) at the start and at the end of the

@@ -563,3 +563,22 @@ def test_sharpen_last_keeps_the_density_at_the_switch(tmp_path):
     s0 = rec2.field.sigma_ref_mm
     rec2.fit()  # the last stage starts at step 5: its density unit is 8x smaller
     assert rec2.stage == 1 and rec2.field.sigma_ref_mm == pytest.approx(s0 / 8)
+
+
+@pytest.mark.parametrize("shape", [(7, 9, 11), (1, 2, 6), (3, 1, 4)])
+@pytest.mark.parametrize("r", [1, 2])
+def test_box_morph_is_max_pooling(shape, r):
+    """The occupancy's dilation and erosion: shifted ORs/ANDs give max_pool3d's result exactly,
+    borders included (outside unset for a dilation, set for an erosion)."""
+    import torch.nn.functional as F
+
+    from nerfpose.reconstruct.field import box_morph
+
+    g = torch.Generator().manual_seed(r * 100 + sum(shape))
+    m = torch.rand(shape, generator=g) > 0.6
+    k = 2 * r + 1
+    want_d = F.max_pool3d(m.float()[None, None], k, stride=1, padding=r)[0, 0] > 0
+    want_e = -F.max_pool3d(-m.float()[None, None], k, stride=1, padding=r)[0, 0] > 0.5
+    assert torch.equal(box_morph(m, r), want_d)
+    assert torch.equal(box_morph(m, r, dilate=False), want_e)
+    assert torch.equal(m, torch.rand(shape, generator=torch.Generator().manual_seed(r * 100 + sum(shape))) > 0.6)

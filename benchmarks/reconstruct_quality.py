@@ -12,8 +12,11 @@ Also: the centre ablation (initial object centre 20 mm off) and the frame-rule c
 ``blob`` with different camera paths: the canonical frames mapped into the GT model frame must agree).
 
     OMP_WAIT_POLICY=PASSIVE python benchmarks/reconstruct_quality.py [--objects blob box ...] [--iters N]
-        [--threads 2] [--quick] [--lego] [--no-ablation] [--no-frame-check] [--work DIR]
+        [--threads 2] [--lego] [--no-ablation] [--no-frame-check] [--work DIR]
         [--set surface_at=0.5 ...]   (ReconstructConfig overrides; surface_at=none: no surface stage)
+        [--lego-iters 2000] [--lego-set w_tv=2e-3 ...]   (the same for the lego fit)
+
+The lego subset alone: ``--objects --no-ablation --no-frame-check --lego``.
 """
 
 from __future__ import annotations
@@ -316,7 +319,12 @@ def lego_scene(src: Path, dst: Path, size: int = 200, mm_per_unit: float = 100.0
     return sorted(cams)
 
 
-def run_lego(work: Path, iters: int) -> None:
+#: Steps of the lego fit: 16 views of a frame-filling object need more than the synthetic captures' 1000
+#: (held-out PSNR on white, one loaded thread: 1000 steps 24.02 dB, 2000 steps 25.62 dB, 2800 steps 25.89 dB).
+LEGO_ITERS = 2000
+
+
+def run_lego(work: Path, iters: int = LEGO_ITERS, cfg_over: dict | None = None) -> dict | None:
     src = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "nerf_synthetic_lego_subset"
     if not src.is_dir():
         print(f"lego subset not present: {src}")
@@ -329,9 +337,11 @@ def run_lego(work: Path, iters: int) -> None:
     # 16 views of a concave, frame-filling object: colour must shape the geometry (rgb_geometry_grad 1),
     # a finer last grid (1 voxel per 0.7 px), a total-variation prior for the unseen directions, and a
     # 16x density unit (sharp surfaces: 3000 steps 24.98 -> 25.85 dB).
-    # The surface stage is not measured on lego (its thin parts and 16 views): off.
-    cfg = ReconstructConfig(iters=iters, board_clip_mm=None, appearance="none", rgb_geometry_grad=1.0,
-                            grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4, density_scale=16.0, surface_at=None)
+    # The surface stage does not help lego (1000 steps, the last 300 as a surface, one loaded thread:
+    # 22.87 dB against 24.02 dB without; its thin parts and 16 views): off.
+    kw = dict(iters=iters, board_clip_mm=None, appearance="none", rgb_geometry_grad=1.0,
+              grid=(48, 96, 192), w_tv=1e-3, w_tv_rgb=3e-4, density_scale=16.0, surface_at=None)
+    cfg = ReconstructConfig(**{**kw, **(cfg_over or {})})
     res = reconstruct(scene_dir, out=work / "lego_rec", cfg=cfg, im_ids=train_ids, overwrite=True, nocs=False,
                       previews=0, max_size=None)
     rec = res.rec
@@ -351,7 +361,9 @@ def run_lego(work: Path, iters: int) -> None:
         ious.append((m & g).sum() / (m | g).sum())
     print(f"lego 200x200, {len(train_ids)} train / {len(held_ids)} held-out views, {iters} its: "
           f"PSNR (white bg) {np.mean(full):.2f} dB, masked PSNR {np.mean(masked):.2f} dB, IoU {np.mean(ious):.4f}, "
-          f"fit {res.timings['fit_s']:.0f} s, total {res.timings['total_s']:.0f} s")
+          f"fit {res.timings['fit_s']:.0f} s, total {res.timings['total_s']:.0f} s", flush=True)
+    return {"psnr_white": float(np.mean(full)), "psnr_masked": float(np.mean(masked)), "iou": float(np.mean(ious)),
+            "fit_s": res.timings["fit_s"], "total_s": res.timings["total_s"]}
 
 
 def fmt_row(r: dict) -> str:
@@ -398,6 +410,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-ablation", action="store_true")
     ap.add_argument("--no-frame-check", action="store_true")
     ap.add_argument("--lego", action="store_true", help="also the lego subset (../shared/data)")
+    ap.add_argument("--lego-iters", type=int, default=LEGO_ITERS,
+                    help=f"steps of the lego fit (default {LEGO_ITERS}; --iters is the synthetic captures')")
+    ap.add_argument("--lego-set", nargs="*", default=[], help="ReconstructConfig overrides of the lego fit")
     ap.add_argument("--set", nargs="*", default=[], help="ReconstructConfig overrides NAME=VALUE (floats)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -441,7 +456,7 @@ def main(argv=None) -> int:
         a["object"], b["object"] = "blob-hemi", "blob-hand"
         rows += [a, b]
     if args.lego:
-        run_lego(work, args.iters)
+        run_lego(work, args.lego_iters, {k: _value(v) for k, v in (a.split("=", 1) for a in args.lego_set)})
     print(f"\nfinal table ({args.threads} CPU threads; the machine is shared, load average {os.getloadavg()}, "
           "timings vary)")
     print(PSNR_NOTE)

@@ -31,9 +31,14 @@ band along the hull's outline, are removed, which gives pixel-sharp outlines aga
 unrefuted AMBIGUOUS pixels are removed at any depth when nothing inside the object passes for a
 shadow (:func:`object_shadow_like`), and so is the table that matches its prediction from the other
 views (:func:`table_sure_board`: the cap of the hull above a mug's rim, which no view carves). The
-sheet's outline, where neither model holds, is no evidence (:func:`quiet_outline`); thin spurs that
-the trim leaves of the hull's overshoot go (:func:`drop_spurs`), and so do the outline pixels the
-object covers less than half (:func:`refine_edge_coverage`). Where the
+sheet's outline, where neither model holds, is no evidence (:func:`quiet_outline`); the board on the
+print's pattern, where the frame reproduces it, is trimmed at any depth (:func:`print_sure_board`),
+and the lit board the band did not reach by trims from the new outline (:func:`retrim_explained`);
+thin spurs that the trim leaves of the hull's overshoot go (:func:`drop_spurs`); the outline pixels
+that are, pixel by pixel, the lit board or the paper in shadow are peeled (:func:`peel_board_outline`;
+the windowed shadow test fails next to the object), on the print tones the object does not pass for
+(:func:`object_print_likeness`), and the outline pixels the object covers less than half go
+(:func:`refine_edge_coverage`). Where the
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
 decides by colour (:func:`refine_off_model`). Optionally GrabCut refines the whole outline
 (``refine="grabcut"``).
@@ -137,6 +142,33 @@ class BoardConfig:
         refine_off_model: decide by colour (GrabCut, :func:`refine_off_model`) the mask pixels over what
             is not modelled (UNKNOWN: walls, far table), where the hull cannot be carved.
         off_model_band_px: the background band (px at 640 px width, scaled) around the mask for that.
+        trim_print_deep: the board pixels on the print's pattern where the frame reproduces it (a
+            ``shadow_window`` window with a print edge, mostly explained as lit or shadowed board on
+            both tones) are trimmed at any depth, not only in the band (see :func:`print_sure_board`):
+            an object surface does not reproduce the pattern, and the hull overshoots by more than
+            the band under an overhang (blob s1 f12: the bottom 8 px low).
+        retrim_passes: after the trim, up to this many more trims (each in the band of the outline
+            the previous one left) of the board pixels explained as lit or shadowed board, not as a
+            shadow on uniform print, on the print tones the object does not pass for (see
+            ``tone_gate_fraction``, :func:`retrim_explained`; 0: off): the lit board the first band
+            did not reach (box s2 f20: the left edge 7 px out; on a cream mug's paper it ate into the
+            mug, thin s0 IoU p5 0.9727 -> 0.9687).
+        peel_px: the mask's outline pixels on the paper that the frame explains pixel by pixel as lit
+            board or as the paper in shadow at the frame's shadow level are peeled, up to this many
+            layers, before the coverage test (see :func:`peel_board_outline`; 0: off): the windowed
+            shadow test fails within half a window of the object, so the shadowed paper along the
+            contact stays in the mask (blob, dark: box error median 2 -> 1 px).
+        peel_dark_print: the peel's shadow test works on the black print too when nothing inside
+            the object passes for a shadow on the print (``weak_trim_max_fraction``,
+            :func:`object_shadow_like`); else on the paper only (a dark surface over the black print
+            is what its shadow looks like: peeled there too, dark s1 p5 IoU 0.9641 -> 0.9589, box s2
+            0.9835 -> 0.9763; blob s0 box max 5 -> 3 px).
+        tone_gate_fraction: the retrim and the peel leave alone a print tone that more than this
+            fraction of the object's surface passes for (deep inside the hull's silhouettes, see
+            :func:`object_print_likeness`): as the lit print (retrim, the peel's lit test), as a
+            shadow on it (the peel's shadow test). Lit paper: blob 0.0014-0.0018, dark 0, thin (a
+            cream mug) 0.014-0.018, box (a white face) 0.027; shadowed paper: blob, dark 0-0.0002,
+            thin 0.12-0.16, box 0.04-0.05.
     """
 
     px_per_mm: float = 4.0
@@ -181,6 +213,11 @@ class BoardConfig:
     resolve_ambiguous: bool = True
     refine_off_model: bool = True
     off_model_band_px: float = 10.0
+    trim_print_deep: bool = True
+    retrim_passes: int = 3
+    peel_px: int = 3
+    peel_dark_print: bool = True
+    tone_gate_fraction: float = 0.005
 
 
 # --------------------------------------------------------------------------------------------------
@@ -561,6 +598,7 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
         maps["print_dark"] = flat & (refl < 0.5)
         maps["print_light"] = flat & (refl >= 0.5)
         maps["explained"] = board & (lit | shadow)
+        maps["shadow_level"] = s_level  # (for peel_board_outline; None: not measured)
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
                  "board_px": int(inner.sum()), "shadow_px": int(shadow.sum()),
                  "ambiguous_px": int((board & ambiguous).sum()),
@@ -974,6 +1012,131 @@ def drop_spurs(mask: np.ndarray, proj: np.ndarray, width_px: int = 5) -> np.ndar
     return mask & ~drop[lab_c]
 
 
+def print_sure_board(refl: np.ndarray, cov: np.ndarray, board_px: np.ndarray, explained: np.ndarray,
+                     window: int = 5, min_explained: float = 0.8, min_tone: float = 0.15) -> np.ndarray:
+    """The board pixels (H, W) bool on the print's pattern, where the frame reproduces it: ``board_px``
+    (H, W) bool on the sheet (``cov`` (H, W) > 0.999) where, over a ``window`` x ``window`` window,
+    the predicted reflectance ``refl`` (H, W) spreads by more than 0.2 (standard deviation: a print
+    edge in it), at least ``min_explained`` of the pixels are ``explained`` (H, W) bool (explained as
+    lit or shadowed board), and at least ``min_tone`` of them so on each print tone. Board that
+    :func:`trim_to_board` removes at any depth (``sure_px``).
+
+    The trim band protects object surface that looks like one print tone (cream on paper, dark on
+    black); the pattern itself, both tones and their edge in place, no surface reproduces. Where the
+    hull overshoots by more than the band (the board in shadow under an overhang, which only the
+    low views see: blob s1 f12, the bottom 8 px low), that board is then trimmed all the same. The
+    window's test matters: at a print edge the half-pixel tolerance takes any grey between black and
+    white for the lit board, and on the edge pixels alone a cream mug was trimmed along the print's
+    lines, deep into its body (thin s1: IoU p5 0.955 -> 0.908)."""
+    import cv2
+
+    ksz = (int(window), int(window))
+    mb = cv2.blur(refl, ksz)
+    sb = np.sqrt(np.maximum(cv2.blur(refl * refl, ksz) - mb * mb, 0.0))
+    f_all = cv2.blur(explained.astype(np.float32), ksz)
+    f_dark = cv2.blur((explained & (refl < 0.5)).astype(np.float32), ksz)
+    f_light = cv2.blur((explained & (refl >= 0.5)).astype(np.float32), ksz)
+    return (board_px & (sb > 0.2) & (cov > 0.999) & (f_all >= min_explained) & (f_dark >= min_tone)
+            & (f_light >= min_tone))
+
+
+def object_print_likeness(silhouettes: dict[int, np.ndarray], tones: dict[int, tuple], looks: dict[int, np.ndarray],
+                          depth_px: float) -> tuple[float, float]:
+    """The fraction of the object's surface that passes for the print, per print tone (dark, light):
+    among the pixels of each tone (``tones``: per frame the (H, W) bool maps of the dark and the
+    light print away from its edges) deeper than ``depth_px`` inside the hull's silhouette
+    (``silhouettes`` (H, W) bool per frame), those in ``looks`` (H, W) bool per frame (e.g. explained
+    as lit board, or AMBIGUOUS), pooled over the frames. There, away from the outline, the pixels are
+    the object's (as in :func:`object_shadow_like`); a tone with no such pixel gives 0."""
+    import cv2
+
+    n = np.zeros((2, 2))
+    for im, sil in silhouettes.items():
+        if not sil.any() or tones.get(im) is None or looks.get(im) is None or tones[im][0] is None:
+            continue
+        deep = cv2.distanceTransform(sil.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) > depth_px
+        for t in (0, 1):
+            z = deep & tones[im][t]
+            n[t, 0] += int(z.sum())
+            n[t, 1] += int((z & looks[im]).sum())
+    return tuple(float(n[t, 1] / n[t, 0]) if n[t, 0] else 0.0 for t in (0, 1))
+
+
+def retrim_explained(mask: np.ndarray, explained: np.ndarray, band_px: float | None, passes: int,
+                     min_px: int = 0) -> np.ndarray:
+    """``mask`` (H, W) bool trimmed again, up to ``passes`` times, of the ``explained`` (H, W) bool
+    board pixels (explained as lit or shadowed board, not only as a shadow on uniform print) within
+    ``band_px`` of the outline the previous pass left (see :func:`trim_to_board`).
+
+    The first trim reaches ``band_px`` into the hull's silhouette; where the hull overshoots the
+    object by more (box s2 f20: the lit black print 13 px deep beside the box, its left edge 7 px
+    out), the board the band did not reach stays. The trims that follow measure the band from the
+    new outline. The ambiguous shadow pixels (:func:`classify_pixels`), which a dark surface over
+    the black print also is, are left to the first trim: followed by further trims they eat into a
+    dark object (dark s1 f34: 300 object pixels more lost)."""
+    m = mask
+    for _ in range(max(int(passes), 0)):
+        m2 = _clean(trim_to_board(m, explained, band_px), min_px)
+        if np.array_equal(m2, m):
+            break
+        m = m2
+    return m
+
+
+def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: np.ndarray, sigma: np.ndarray,
+                       shadow_level: float | None, usable: np.ndarray, cfg: BoardConfig, layers: int = 3,
+                       usable_shadow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``mask`` (H, W) bool less its outline layers (up to ``layers``) that the frame explains pixel by
+    pixel as board, and the peeled pixels (H, W) bool.
+
+    :func:`classify_pixels` tests the board in shadow over a window; within half a window of the
+    object the window holds object pixels and the test fails, so a line of DIFFERENT pixels, 1-3 px
+    wide, follows the object where it meets its shadow, and the board's opening removes the strips of
+    shadow narrower than its disc between the object and the lit board; the trim keeps them, and
+    without board pixels around them the coverage test (:func:`refine_edge_coverage`) cannot decide
+    the outline (blob, dark: the bottom edge 1-2 px low in most frames). Here an outline pixel (a
+    4-neighbour outside the mask) goes when, on its own, it is the lit board (``pred`` (H, W, 3), every
+    channel within ``cfg.diff_rel`` of the contrast or ``cfg.diff_sigma`` noise sigmas) or the board
+    darkened by one factor in every channel, within 10 % of the frame's shadow level
+    (``shadow_level``, grey levels, as a factor of the gain ``A`` (H, W, 3); None: the lit test only).
+    The lit test applies on the ``usable`` (H, W) bool pixels, the shadow test on ``usable_shadow``
+    (default ``usable``): :func:`label_board` leaves out the print tones the object itself passes
+    for (:func:`object_print_likeness`; a cream mug is lit paper, and in its shading paper in shadow:
+    thin s0 IoU p5 0.9727 -> 0.9650 without that), and the black print in shadow unless nothing in the
+    object passes for a shadow (a dark surface over the black print is what its shadow looks like:
+    dark s1 p5 IoU 0.9641 -> 0.9589). The pixels mixing object and board match neither and stay for
+    the coverage test, to which the peeled pixels are board. ``sigma`` (3,) noise sigmas; ``rgb``
+    (H, W, 3) uint8."""
+    peeled = np.zeros(mask.shape, bool)
+    if layers <= 0 or not mask.any():
+        return mask, peeled
+    usable_shadow = usable if usable_shadow is None else usable_shadow
+    import cv2
+
+    img = rgb.astype(np.float32)
+    sig = np.asarray(sigma, np.float32)[None, None, :]
+    lit = np.all(np.abs(img - pred) <= np.maximum(cfg.diff_rel * A, cfg.diff_sigma * sig), axis=-1)
+    ok = lit & usable
+    if shadow_level is not None:
+        s_exp = float(shadow_level) / np.maximum(A.mean(-1), 1e-6)
+        s_px = (img * pred).sum(-1) / np.maximum((pred * pred).sum(-1), 1e-6)
+        e = np.abs(img - s_px[..., None] * pred)
+        shadow = np.all(e <= cfg.diff_rel * 0.8 * s_px[..., None] * A + 3.0 * sig, axis=-1)
+        shadow &= np.abs(s_px - s_exp) <= 0.1 * s_exp
+        ok |= shadow & usable_shadow
+    if not ok.any():
+        return mask, peeled
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    m = mask.copy()
+    for _ in range(int(layers)):
+        drop = m & ok & (cv2.dilate((~m).astype(np.uint8), cross) > 0)
+        if not drop.any():
+            break
+        m &= ~drop
+        peeled |= drop
+    return m, peeled
+
+
 def refine_edge_coverage(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, board_px: np.ndarray,
                          min_contrast: float = 20.0, window: int = 5) -> np.ndarray:
     """``mask`` (H, W) bool less its outline pixels that the object covers less than half.
@@ -1049,6 +1212,9 @@ def label_board(
     deep_trim: dict[int, np.ndarray] = {}  # board pixels trimmed at any depth (see trim_to_board)
     table_board: dict[int, np.ndarray] = {}  # the table matching its prediction (ditto)
     photometry: dict[int, Photometry | None] = {}
+    explained: dict[int, np.ndarray | None] = {}  # board explained as lit or shadowed board (retrim_explained)
+    shadow_level: dict[int, float | None] = {}  # the frame's shadow level (peel_board_outline)
+    tones: dict[int, tuple] = {}  # the print's dark and light tones away from its edges
     sheet0: dict[int, np.ndarray] = {}  # the sheet (without the table)
     outline: dict[int, np.ndarray] = {}  # the pixels on the sheet's outline
     for im in wrap(im_ids, desc="board prediction"):
@@ -1058,6 +1224,9 @@ def label_board(
         maps: dict = {}
         classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps)
         photometry[im] = maps.pop("photometry", None)
+        explained[im] = maps.get("explained")
+        shadow_level[im] = maps.pop("shadow_level", None)
+        tones[im] = (maps.get("print_dark"), maps.get("print_light"))
         print_maps[im] = maps if cfg.open_holes and maps else None
         sheets[im] = cov > 0.999
         sheet0[im] = sheets[im].copy()
@@ -1071,6 +1240,9 @@ def label_board(
         classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps,
                                                  shadow_prior=prior)
         photometry[im] = maps.pop("photometry", None)
+        explained[im] = maps.get("explained")
+        shadow_level[im] = maps.pop("shadow_level", None)
+        tones[im] = (maps.get("print_dark"), maps.get("print_light"))
         print_maps[im] = maps if cfg.open_holes and maps else None
     ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
     for im in im_ids:
@@ -1101,6 +1273,7 @@ def label_board(
     band_px = None if cfg.trim_band_px is None else cfg.trim_band_px * px_scale
     hull = _carve_board(classes, sheets, carve_ids, Ks, cam_from_board, spec, cfg, px_scale, no_close_0,
                         print_maps=print_maps)
+    no_shadow_like = False  # nothing inside the object passes for a shadow on the print (object_shadow_like)
     if cfg.table and cfg.resolve_ambiguous and any(a.any() for a in ambig.values()):
         # Ambiguous pixels (a shadow on uniform print, or a surface that looks like one): a shadow lies
         # on the plane, so the other views, warped through the plane where the first hull does not
@@ -1115,6 +1288,7 @@ def label_board(
         fit_px = {im: (classes[im] == BOARD) & ~ambig[im] for im in im_ids}
         res_t = table_classes(get, im_ids, Ks, cam_from_board, spec, width, height, sheets, None, cfg, wrap,
                               extra_px=ambig, fit_px=fit_px, exclude=excl, nearest_in_time=True)
+        no_shadow_like = shadow_like <= cfg.weak_trim_max_fraction
         refuted, weak = {}, {}
         for im, (cls_t, pred_ok) in zip(im_ids, res_t):
             refuted[im] = ambig[im] & pred_ok & (cls_t != BOARD)
@@ -1144,26 +1318,58 @@ def label_board(
              hull.voxel_mm)
     proj = HullProjector(hull)
     out_masks, cons, flags = {}, {}, {}
+    sil = {im: proj.mask(Ks[im], cam_from_board[im], width, height) for im in im_ids}
+    # how much of the object passes for the lit print, or for a shadow on it, per tone (dark, light):
+    # where it does, the retrim and the peel leave that tone alone (a cream mug on the paper)
+    deep_px = 2.0 * (cfg.trim_band_px or 6.0) * px_scale + 2.0
+    looks_lit = object_print_likeness(sil, tones, explained, deep_px) if explained else (0.0, 0.0)
+    looks_shadow = object_print_likeness(sil, tones, ambig, deep_px)
+    tone_ok_lit = [f <= cfg.tone_gate_fraction for f in looks_lit]
+    tone_ok_shadow = [looks_shadow[0] <= cfg.tone_gate_fraction and no_shadow_like and cfg.peel_dark_print,
+                      looks_shadow[1] <= cfg.tone_gate_fraction]
+    log.info("object surface that passes for the lit print %.4f / %.4f, for its shadow %.4f / %.4f (dark / light)",
+             *looks_lit, *looks_shadow)
     for im in wrap(im_ids, desc="back-projection"):
-        P = proj.mask(Ks[im], cam_from_board[im], width, height)
+        P = sil.pop(im)
         board_px = classes[im] == BOARD
         sure = deep_trim.get(im)
         if im in table_board:
             sure = table_board[im] if sure is None else sure | table_board[im]
+        refl = cov = None
+        if cfg.trim_print_deep or cfg.peel_px > 0 or cfg.edge_coverage:
+            refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
+                                      cfg.supersample, _tex=tex)
+        if cfg.trim_print_deep and explained.get(im) is not None:
+            on_print = print_sure_board(refl, cov, board_px, board_px & explained[im], cfg.shadow_window)
+            sure = on_print if sure is None else sure | on_print
         m = _clean(trim_to_board(P, board_px, band_px, sure), cfg.min_component_px)
+        if cfg.retrim_passes > 0 and m.any() and explained.get(im) is not None and any(tone_ok_lit):
+            ok_tone = np.where(refl >= 0.5, tone_ok_lit[1], tone_ok_lit[0])
+            m = retrim_explained(m, board_px & explained[im] & ~ambig[im] & ok_tone, band_px, cfg.retrim_passes,
+                                 cfg.min_component_px)
         fl = []
         if cfg.refine_off_model and m.any():
             m = _clean(refine_off_model(get(im), m, classes[im], cfg.off_model_band_px * px_scale),
                        cfg.min_component_px)
         if cfg.spur_px > 1 and m.any():
             m = _clean(drop_spurs(m, P, int(round(cfg.spur_px * px_scale)) | 1), cfg.min_component_px)
-        if cfg.edge_coverage and m.any() and photometry.get(im) is not None:
-            refl, _cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
-                                       cfg.supersample, _tex=tex)
+        if (cfg.edge_coverage or cfg.peel_px > 0) and m.any() and photometry.get(im) is not None:
             A, C = photometry[im].maps(width, height)
-            pred = np.maximum(A, 1.0) * refl[..., None] + C
-            m = _clean(refine_edge_coverage(get(im), m, pred, board_px & sheet0[im], cfg.edge_min_contrast),
-                       cfg.min_component_px)
+            A = np.maximum(A, 1.0)
+            pred = A * refl[..., None] + C
+            cov_board = board_px & sheet0[im]
+            if cfg.peel_px > 0:
+                inner = cv2.erode(sheet0[im].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+                light = refl >= 0.5
+                m, peeled = peel_board_outline(get(im), m, pred, A, photometry[im].sigma, shadow_level.get(im),
+                                               inner & np.where(light, tone_ok_lit[1], tone_ok_lit[0]), cfg,
+                                               int(round(cfg.peel_px * px_scale)),
+                                               inner & np.where(light, tone_ok_shadow[1], tone_ok_shadow[0]))
+                m = _clean(m, cfg.min_component_px)
+                cov_board = cov_board | peeled
+            if cfg.edge_coverage:
+                m = _clean(refine_edge_coverage(get(im), m, pred, cov_board, cfg.edge_min_contrast),
+                           cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 

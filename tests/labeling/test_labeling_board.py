@@ -588,3 +588,109 @@ def test_spurs_in_the_hulls_overshoot_go_thin_parts_of_the_hull_stay():
     assert not out[62:69].any() and out[spur].sum() <= 2  # (the opening keeps where it meets the body)
     assert out[wire].all() and out[body].sum() >= body.sum() - 8  # (the opening rounds the corners)
     assert np.array_equal(drop_spurs(mask, proj, 1), mask)
+
+
+def test_board_on_the_print_pattern_is_trimmed_at_any_depth():
+    """The hull overshoots the object by 14 px (the board under an overhang): the board on the
+    pattern (a print edge in its window) is trimmed however deep; a bite in one uniform tone beyond
+    the band (object surface that matches the paper) stays."""
+    from nerfpose.labeling.board_method import print_sure_board, trim_to_board
+
+    shape = (80, 120)
+    refl = np.ones(shape, np.float32)
+    refl[:, 60:] = 0.0  # paper on the left, a black square on the right, their edge at x = 60
+    refl[:, 58:64] = np.where((np.arange(80) // 4 % 2 == 0)[:, None], 1.0, 0.0)  # a comb of print edges
+    cov = np.ones(shape, np.float32)
+    cov[:, :3] = 0.5  # the sheet's outline: not on the sheet
+    obj = _box(shape, 10, 50, 20, 100)
+    proj = _box(shape, 10, 64, 20, 100)  # 14 px too low
+    board = ~obj
+    sure = print_sure_board(refl, cov, board, board, 5)
+    assert sure[55:64, 57:65].any() and not sure[55:64, 20:50].any() and not sure[:, :3].any()
+    old = trim_to_board(proj, board, band_px=6.0)
+    assert old[52, 60] and old[52, 30]  # beyond the band: kept
+    new = trim_to_board(proj, board, band_px=6.0, sure_px=sure)
+    assert not new[52:64, 59:62].any()  # the pattern: gone at any depth (its window reproduced)
+    assert new[52, 30] and new[52, 90] and new[obj].all()  # one tone only: the band's rule
+    # a cream surface passes for the lit board on the print's edges only (the half-pixel tolerance
+    # takes any grey there): its window does not reproduce the pattern, nothing of it is sure
+    edges = np.zeros(shape, bool)
+    edges[:, 1:] = refl[:, 1:] != refl[:, :-1]
+    edges[1:] |= refl[1:] != refl[:-1]
+    board2 = ~obj | (obj & edges)
+    sure2 = print_sure_board(refl, cov, board2, board2, 5)
+    assert (obj & edges).sum() > 50 and not sure2[obj].any()
+    hull = obj | _box(shape, 50, 64, 20, 100)
+    assert np.array_equal(trim_to_board(hull, board2, 6.0, sure2)[obj], trim_to_board(hull, board2, 6.0)[obj])
+
+
+def test_retrim_removes_the_lit_board_the_first_band_did_not_reach():
+    """The hull overshoots 13 px onto lit black print beside the object: the first trim (a 6 px
+    band) leaves 7 px of it; the trims that follow, from the new outline, remove it. Shadow-like
+    pixels (not explained as lit or shadowed board: a dark surface over the black print) stay."""
+    from nerfpose.labeling.board_method import retrim_explained, trim_to_board
+
+    shape = (80, 100)
+    obj = _box(shape, 10, 70, 30, 80)
+    proj = _box(shape, 10, 70, 17, 80)  # 13 px too far left
+    board = ~obj
+    first = trim_to_board(proj, board, band_px=6.0)
+    assert not first[40, 17:23].any() and first[40, 23:30].all()  # 7 px of the board stay
+    out = retrim_explained(first, board, 6.0, 3)
+    assert not out[:, :30].any() and out[obj].all()
+    # the same overshoot made of ambiguous pixels (not in the explained map): only the first band goes
+    amb = _box(shape, 10, 70, 17, 30)
+    out2 = retrim_explained(first, board & ~amb, 6.0, 3)
+    assert np.array_equal(out2, first)
+    assert np.array_equal(retrim_explained(first, board, 6.0, 0), first)
+
+
+def test_peel_removes_the_shadowed_paper_along_the_contact():
+    """Below an object a 3 px strip of paper in shadow (the frame's shadow level), then the lit
+    paper; the mask holds the strip (the windowed shadow test fails next to the object). The peel
+    removes it, pixel by pixel; the object (a colour that is not the paper's), the pixel mixing
+    object and shadow, and the black print (not usable) stay; without a shadow level nothing goes."""
+    from nerfpose.labeling.board_method import BoardConfig, peel_board_outline
+
+    shape = (60, 80)
+    rng = np.random.default_rng(0)
+    A = np.full(shape + (3,), 200.0, np.float32)
+    C = np.full(shape + (3,), 20.0, np.float32)
+    refl = np.ones(shape, np.float32)
+    refl[:, 60:] = 0.0  # black print on the right
+    pred = A * refl[..., None] + C
+    level = 0.57 * 200.0  # the shadow level: s * A
+    img = pred.copy()
+    obj = _box(shape, 10, 40, 10, 70)
+    img[obj] = (90.0, 40.0, 160.0)
+    strip = _box(shape, 40, 43, 10, 70)
+    img[strip] = 0.57 * pred[strip]
+    img[40, 10:70] = 0.5 * img[40, 10:70] + 0.5 * np.array([90.0, 40.0, 160.0])  # the first row mixes
+    img = np.clip(img + rng.normal(0, 1.5, img.shape), 0, 255).astype(np.uint8)
+    mask = obj | strip
+    usable = refl >= 0.5
+    out, peeled = peel_board_outline(img, mask, pred, A, np.full(3, 1.5), level, usable, BoardConfig(), 3)
+    assert not out[41:43, 10:60].any() and peeled[41:43, 10:60].all()  # the shadowed paper: gone
+    assert out[40, 10:70].all()  # the mixed row: left to the coverage test
+    assert out[obj].all() and out[41:43, 60:70].all()  # the object, and the strip on the black print
+    same, none = peel_board_outline(img, mask, pred, A, np.full(3, 1.5), None, usable, BoardConfig(), 3)
+    assert np.array_equal(same, mask) and not none.any()
+
+
+def test_object_print_likeness_per_tone_from_the_deep_interior():
+    """A cream object that passes for the lit paper over a quarter of its deep interior on the
+    paper, for nothing on the black print; the pixels near the outline do not count."""
+    from nerfpose.labeling.board_method import object_print_likeness
+
+    shape = (100, 100)
+    sil = _box(shape, 10, 90, 10, 90)
+    dark = np.zeros(shape, bool)
+    dark[:, 50:] = True
+    light = ~dark
+    looks = np.zeros(shape, bool)
+    looks[30:70, 30:50] = True  # 800 px deep inside, on the paper (of about 52 x 26 there)
+    looks[10:14, 50:90] = True  # along the outline on the black print: not deep
+    f_dark, f_light = object_print_likeness({1: sil}, {1: (dark, light)}, {1: looks}, 14.0)
+    assert f_dark == 0.0
+    assert 0.55 < f_light < 0.65
+    assert object_print_likeness({1: np.zeros(shape, bool)}, {1: (dark, light)}, {1: looks}, 14.0) == (0.0, 0.0)

@@ -678,7 +678,7 @@ def test_peel_removes_the_shadowed_paper_along_the_contact():
 
 
 def test_object_print_likeness_per_tone_from_the_deep_interior():
-    """A cream object that passes for the lit paper over a quarter of its deep interior on the
+    """A cream object that passes for the lit paper over 0.6 of its deep interior on the
     paper, for nothing on the black print; the pixels near the outline do not count."""
     from nerfpose.labeling.board_method import object_print_likeness
 

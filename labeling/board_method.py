@@ -1331,6 +1331,7 @@ def label_board(
              *looks_lit, *looks_shadow)
     for im in wrap(im_ids, desc="back-projection"):
         P = sil.pop(im)
+        rgb_im = get(im)  # read once: the steps below all look at it
         board_px = classes[im] == BOARD
         sure = deep_trim.get(im)
         if im in table_board:
@@ -1349,7 +1350,7 @@ def label_board(
                                  cfg.min_component_px)
         fl = []
         if cfg.refine_off_model and m.any():
-            m = _clean(refine_off_model(get(im), m, classes[im], cfg.off_model_band_px * px_scale),
+            m = _clean(refine_off_model(rgb_im, m, classes[im], cfg.off_model_band_px * px_scale),
                        cfg.min_component_px)
         if cfg.spur_px > 1 and m.any():
             m = _clean(drop_spurs(m, P, int(round(cfg.spur_px * px_scale)) | 1), cfg.min_component_px)
@@ -1361,19 +1362,19 @@ def label_board(
             if cfg.peel_px > 0:
                 inner = cv2.erode(sheet0[im].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
                 light = refl >= 0.5
-                m, peeled = peel_board_outline(get(im), m, pred, A, photometry[im].sigma, shadow_level.get(im),
+                m, peeled = peel_board_outline(rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im),
                                                inner & np.where(light, tone_ok_lit[1], tone_ok_lit[0]), cfg,
                                                int(round(cfg.peel_px * px_scale)),
                                                inner & np.where(light, tone_ok_shadow[1], tone_ok_shadow[0]))
                 m = _clean(m, cfg.min_component_px)
                 cov_board = cov_board | peeled
             if cfg.edge_coverage:
-                m = _clean(refine_edge_coverage(get(im), m, pred, cov_board, cfg.edge_min_contrast),
+                m = _clean(refine_edge_coverage(rgb_im, m, pred, cov_board, cfg.edge_min_contrast),
                            cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 
-            m = grabcut_refine(get(im), m, band_px=3.0, iters=3, sure_bg=board_px & ~P)
+            m = grabcut_refine(rgb_im, m, band_px=3.0, iters=3, sure_bg=board_px & ~P)
         if not proj.inside_image(Ks[im], cam_from_board[im], width, height):
             fl.append("object_leaves_image")
         if not extra[im].get("board_fit"):

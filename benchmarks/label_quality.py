@@ -3,9 +3,11 @@
 Synthetic: for each object and seed, a capture is made with ``nerfpose.datasets.synth.make_capture``
 (cached under --work), its train scene is labelled with the ``board`` method (written to a separate
 folder, so the GT masks stay untouched) and every frame's mask is compared with GT ``mask_visib``
-(no occluders in the train split): IoU median / 5th percentile / minimum, and the box error (largest
-absolute difference of the four ``bbox_visib`` numbers, px; and the worst frame's worst edge, signed:
-+ = the mask reaches right of / below the GT edge).
+(no occluders in the train split): IoU median / 5th percentile / minimum, and the box error: the largest
+absolute difference of the box's four edges (left, top, right, bottom: ``x``, ``y``, ``x + w``, ``y + h``
+of ``bbox_visib``), px, its median / 95th percentile / maximum over the frames, the fraction of frames
+whose box is within 2 px, and the worst frame's worst edge, signed (+ = the mask reaches right of /
+below the GT edge).
 
 Real (--dtu): DTU scan 37 (../shared/data/dtu_scan37_neus_subset): GrabCut from the boxes of the real
 masks, then the multi-view visual-hull refinement with the given cameras.
@@ -52,10 +54,10 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
         gt = load_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png")
         m = res.masks[i]
         ious.append(mask_iou(m, gt))
-        (x, y, w, h), (gx, gy, gw, gh) = box, gbox = mask_box(m), mask_box(gt)
-        boxerr.append(float(np.max(np.abs(np.array(box) - np.array(gbox)))))
+        (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
         # signed error of each edge (left, top, right, bottom; + = the mask reaches right / down of GT)
         edges = np.array([x - gx, y - gy, x + w - gx - gw, y + h - gy - gh], float)
+        boxerr.append(float(np.max(np.abs(edges))))
         k = int(np.argmax(np.abs(edges)))
         if abs(edges[k]) > abs(worst[0]):
             worst = (edges[k], f"f{i}:{('left', 'top', 'right', 'bottom')[k]}{edges[k]:+.0f}")
@@ -109,7 +111,7 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     if not args.no_synth:
         print(f"board method, {args.frames} frames at {size[0]}x{size[1]}, IoU vs GT mask_visib "
-              f"(refine={args.refine}); box error = max |bbox_visib difference| px")
+              f"(refine={args.refine}); box error = largest |edge difference| of bbox_visib, px")
         print(f"{'object':9s} {'seed':>4s} {'median':>7s} {'p5':>7s} {'min':>7s} {'box med':>7s} "
               f"{'box p95':>7s} {'box max':>7s} {'box<=2':>6s} {'flag':>4s} {'s/frame':>7s}  worst box edge")
         allv = []

@@ -550,6 +550,19 @@ def load_mask(path: PathLike) -> np.ndarray:
     return im > 0
 
 
+def mask_bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """BOP box ``(x, y, w, h)`` px of a bool mask (H, W), as bop_toolkit's ``calc_2d_bbox`` writes
+    ``bbox_obj`` / ``bbox_visib``: ``x, y`` the first column and row of the mask, ``w = x_max - x_min``,
+    ``h = y_max - y_min`` (columns ``x .. x + w`` are inside: a one-pixel mask has ``w = h = 0``);
+    ``(-1, -1, -1, -1)`` when empty."""
+    mask = np.asarray(mask, bool)
+    ys = np.flatnonzero(mask.any(axis=1))
+    xs = np.flatnonzero(mask.any(axis=0))
+    if len(xs) == 0:
+        return (-1, -1, -1, -1)
+    return (int(xs[0]), int(ys[0]), int(xs[-1] - xs[0]), int(ys[-1] - ys[0]))
+
+
 def save_mask(path: PathLike, mask: np.ndarray) -> None:
     """Write a (H, W) bool mask as 8-bit PNG with values 0/255."""
     save_png(path, (np.asarray(mask) > 0).astype(np.uint8) * 255)

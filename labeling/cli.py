@@ -209,7 +209,8 @@ def _depth_labels(scene, args, bar):
         if boxes is not None:
             x, y, w, h = boxes[i]
             keep = np.zeros_like(m)
-            keep[max(int(y), 0):int(np.ceil(y + h)), max(int(x), 0):int(np.ceil(x + w))] = True
+            # BOP boxes (calc_2d_bbox): columns x .. x + w are inside
+            keep[max(int(y), 0):int(np.floor(y + h)) + 1, max(int(x), 0):int(np.floor(x + w)) + 1] = True
             m &= keep
         labels[i] = FrameLabel(m, m, None, border_flags(m))
     return labels

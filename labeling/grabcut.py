@@ -42,7 +42,7 @@ def grabcut_box(rgb: np.ndarray, box_xywh, iters: int = 5, max_side: int = 640, 
 
     Args:
         rgb: (H, W, 3) uint8 RGB.
-        box_xywh: [x, y, w, h] px.
+        box_xywh: [x, y, w, h] px, BOP's convention (``w = x_max - x_min``: columns x .. x + w inside).
         iters: GrabCut iterations.
         max_side: the crop is shrunk so its longer side is at most this (px).
         margin: crop margin around the box, as a fraction of the box's longer side.
@@ -56,7 +56,8 @@ def grabcut_box(rgb: np.ndarray, box_xywh, iters: int = 5, max_side: int = 640, 
     if not (w > 0 and h > 0):
         raise InputError(f"box must have positive width and height, got {list(box_xywh)}", field="box")
     x0, y0 = int(np.floor(max(x, 0))), int(np.floor(max(y, 0)))
-    x1, y1 = int(np.ceil(min(x + w, W))), int(np.ceil(min(y + h, H)))
+    # BOP boxes (calc_2d_bbox): columns x .. x + w are inside
+    x1, y1 = min(int(np.floor(x + w)) + 1, W), min(int(np.floor(y + h)) + 1, H)
     out = np.zeros((H, W), bool)
     if x1 <= x0 or y1 <= y0:
         return out

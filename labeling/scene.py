@@ -138,12 +138,11 @@ def load_scene(root: str | Path) -> Scene:
 
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
-    """BOP box ``(x, y, w, h)`` px of a bool mask (H, W); ``(-1, -1, -1, -1)`` when empty."""
-    ys = np.flatnonzero(mask.any(axis=1))
-    xs = np.flatnonzero(mask.any(axis=0))
-    if len(xs) == 0:
-        return (-1, -1, -1, -1)
-    return (int(xs[0]), int(ys[0]), int(xs[-1] - xs[0] + 1), int(ys[-1] - ys[0] + 1))
+    """BOP box ``(x, y, w, h)`` px of a bool mask (H, W), ``w = x_max - x_min`` as bop_toolkit's
+    ``calc_2d_bbox`` (see :func:`nerfpose.datasets.bop_io.mask_bbox`); ``(-1, -1, -1, -1)`` when empty."""
+    from nerfpose.datasets.bop_io import mask_bbox
+
+    return mask_bbox(mask)
 
 
 def gt_info(mask: np.ndarray, mask_visib: np.ndarray, depth: np.ndarray | None = None) -> GtInfo:

@@ -91,10 +91,7 @@ def fit_scene(scene_dir: str | Path, cfg: ReconstructConfig, gt_id: int = 0, dev
 
 
 def _box_from_mask(m: np.ndarray) -> tuple[int, int, int, int]:
-    ys, xs = np.nonzero(m)
-    if len(xs) == 0:
-        return (-1, -1, -1, -1)
-    return (int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1))
+    return bop_io.mask_bbox(m)
 
 
 def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: int = 1, gt_id: int = 0,

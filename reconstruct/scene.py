@@ -176,14 +176,14 @@ def load_scene(scene_dir: str | Path, gt_id: int = 0, max_size: int | None = 320
         box = None
         if i in infos and gt_id < len(infos[i]):
             b = infos[i][gt_id].bbox_visib
-            if b[2] > 0 and b[3] > 0:
+            if b[0] >= 0 and b[2] >= 0 and b[3] >= 0:
                 box = b
         if box is None:
-            ys, xs = np.nonzero(m)
-            box = (xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1) if len(xs) else None
-        if box is None:
-            raise InputError(f"frame {i}: empty mask and no box", file=mask_path(scene_dir, i, gt_id))
-        c = np.array([box[0] + 0.5 * box[2] - 0.5, box[1] + 0.5 * box[3] - 0.5])
+            box = bop_io.mask_bbox(m)
+            if box[0] < 0:
+                raise InputError(f"frame {i}: empty mask and no box", file=mask_path(scene_dir, i, gt_id))
+        # BOP boxes (calc_2d_bbox): columns x .. x + w are inside, so the centre is x + w / 2
+        c = np.array([box[0] + 0.5 * box[2], box[1] + 0.5 * box[3]])
         if scale != 1.0:
             nw, nh = round(w * scale), round(h * scale)
             im = cv2.resize(im, (nw, nh), interpolation=cv2.INTER_AREA)

@@ -91,7 +91,8 @@ def from_bop_json(path) -> Detections:
 
 
 def from_masks(scene_dirs: list[Path], mask_dir: str, default_obj_id: int | None = None) -> Detections:
-    """Mask-based detector: the largest connected component's box of each mask PNG (timed per image)."""
+    """Mask-based detector: the largest connected component's box of each mask PNG (timed per image), in
+    BOP's ``bbox_visib`` convention (``w = x_max - x_min``)."""
     import cv2
 
     out: Detections = {}
@@ -124,7 +125,8 @@ def from_masks(scene_dirs: list[Path], mask_dir: str, default_obj_id: int | None
                 k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
                 x, y, w, h = (int(stats[k, j]) for j in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
                                                          cv2.CC_STAT_HEIGHT))
-                dets.append((oid, (x, y, w, h), float(stats[k, cv2.CC_STAT_AREA])))
+                # the box as scene_gt_info's bbox_visib (calc_2d_bbox: w = x_max - x_min)
+                dets.append((oid, (x, y, w - 1, h - 1), float(stats[k, cv2.CC_STAT_AREA])))
             dt = time.perf_counter() - t0
             for oid, box, _area in dets:
                 _add(out, Detection(sid, im_id, oid, tuple(float(v) for v in box), 1.0, dt))

@@ -38,11 +38,12 @@ def square_box(box_xywh, pad: float = 1.2, min_side: float = 8.0) -> tuple[float
     """Square crop around a 2D box: (cx, cy, side) in full-image px.
 
     Args:
-        box_xywh: (4,) ``[x, y, w, h]`` px (BOP bbox convention: pixels x..x+w-1 are inside).
+        box_xywh: (4,) ``[x, y, w, h]`` px (BOP's calc_2d_bbox: ``w = x_max - x_min``, pixels x .. x + w
+            are inside, the centre is x + w / 2).
         pad: side = pad x max(w, h).
     """
     x, y, w, h = (float(v) for v in box_xywh)
-    cx, cy = x + (w - 1) / 2.0, y + (h - 1) / 2.0
+    cx, cy = x + w / 2.0, y + h / 2.0
     return cx, cy, max(pad * max(w, h), min_side)
 
 

@@ -135,7 +135,7 @@ class NovelViewRenderer:
         uv = (p @ K.T)[:, :2] / (p @ K.T)[:, 2:3]
         x0, y0 = np.floor(uv.min(0))
         x1, y1 = np.ceil(uv.max(0))
-        box = (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
+        box = (x0, y0, x1 - x0, y1 - y0)  # BOP's convention (calc_2d_bbox)
         A, sq = context_affine(box, spec)
         Kc = crop_K(K, A)
         out = self.renderer.render(Kc, cam_from_obj, C, C, roi=None,

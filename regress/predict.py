@@ -165,7 +165,7 @@ def _preview(path: Path, rgb: np.ndarray, K: np.ndarray, ests: list, regs: dict[
     H, W = img.shape[:2]
     for det, res in ests:
         x, y, w, h = (int(round(v)) for v in det.bbox)
-        cv2.rectangle(img, (x, y), (x + w - 1, y + h - 1), (255, 255, 0), 1)
+        cv2.rectangle(img, (x, y), (x + w, y + h), (255, 255, 0), 1)  # BOP box: columns x .. x + w
         r = regs[det.obj_id]
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = res.R, res.t

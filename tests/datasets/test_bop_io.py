@@ -79,6 +79,21 @@ def test_depth_and_mask_round_trip(tmp_path):
     np.testing.assert_array_equal(io.load_mask(tmp_path / "m.png"), m)
 
 
+def test_mask_bbox_is_calc_2d_bbox():
+    """BOP boxes as bop_toolkit's calc_2d_bbox writes them: w = x_max - x_min (a one-pixel mask: w = 0)."""
+    m = np.zeros((30, 40), bool)
+    m[5:9, 10:20] = True
+    assert io.mask_bbox(m) == (10, 5, 9, 3)
+    one = np.zeros((30, 40), bool)
+    one[7, 3] = True
+    assert io.mask_bbox(one) == (3, 7, 0, 0)
+    assert io.mask_bbox(np.zeros((3, 3), bool)) == (-1, -1, -1, -1)
+    rng = np.random.default_rng(0)
+    r = rng.random((50, 60)) > 0.97
+    ys, xs = np.nonzero(r)
+    assert io.mask_bbox(r) == (xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min())
+
+
 def test_results_csv_round_trip(tmp_path):
     rows = [dict(scene_id=2, im_id=3, obj_id=1, score=0.9, R=_rot(4), t=[1.0, 2.0, 3.0], time=0.5),
             dict(scene_id=2, im_id=3, obj_id=5, score=0.1, R=_rot(5), t=[4.0, 5.0, 6.0], time=0.5)]

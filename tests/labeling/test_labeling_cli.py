@@ -73,7 +73,7 @@ def load_board_spec(scene):
     return load_board(scene / "board.yaml")
 
 
-def test_grabcut_and_import_and_depth(tiny_scene, tmp_path):
+def test_grabcut_and_import_and_depth(tiny_scene, tiny_capture, tmp_path):
     ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
     boxes = {}
     for i in ids:
@@ -93,6 +93,10 @@ def test_grabcut_and_import_and_depth(tiny_scene, tmp_path):
     assert main(["label", str(tiny_scene), "--method", "import", "--masks", str(tmp_path / "m"),
                  "--pattern", "obj_{im_id}.png", "--out", str(out)]) == 0
     assert np.all(_ious(tiny_scene, out) == 1.0)
+    # ... and their boxes are the BOP boxes the generator wrote for them (calc_2d_bbox: w = x_max - x_min)
+    gt_info = load_scene_gt_info(tiny_capture / "gt" / "train" / "000001" / "scene_gt_info.json")
+    got = load_scene_gt_info(out / "scene_gt_info.json")
+    assert {i: got[i][0].bbox_visib for i in ids} == {i: gt_info[i][0].bbox_visib for i in ids}
     assert main(["label", str(tiny_scene), "--method", "import", "--masks", str(tmp_path / "m"),
                  "--pattern", "x_{im_id}.png", "--out", str(out)]) == 2
 

@@ -20,13 +20,13 @@ def _scene(tmp_path, n=3, W=40, H=30):
 def test_mask_box_and_info():
     m = np.zeros((30, 40), bool)
     m[5:9, 10:20] = True
-    assert mask_box(m) == (10, 5, 10, 4)
+    assert mask_box(m) == (10, 5, 9, 3)  # BOP's calc_2d_bbox: w = x_max - x_min
     assert mask_box(np.zeros((3, 3), bool)) == (-1, -1, -1, -1)
     v = m.copy()
     v[5:9, 15:20] = False
     info = gt_info(m, v)
     assert info.px_count_all == 40 and info.px_count_visib == 20 and info.visib_fract == 0.5
-    assert info.bbox_visib == (10, 5, 5, 4)
+    assert info.bbox_visib == (10, 5, 4, 3)
     depth = np.zeros((30, 40), np.float32)
     depth[5:7] = 500.0
     assert gt_info(m, v, depth).px_count_valid == 20
@@ -47,7 +47,7 @@ def test_write_labels(tmp_path):
         assert (tmp_path / "preview" / f"{i:06d}.png").is_file()
     assert (tmp_path / "preview" / "contact_sheet.png").is_file()
     info = load_scene_gt_info(tmp_path / "scene_gt_info.json")
-    assert info[2][0].bbox_obj == (3, 4, 17, 8)
+    assert info[2][0].bbox_obj == (3, 4, 16, 7)
     assert info[2][0].px_count_all == 17 * 8
     on_disk = json.loads((tmp_path / "labeling_report.json").read_text())
     assert on_disk == rep

@@ -74,8 +74,7 @@ def write_scene(scene_dir: Path, mesh, board_from_obj: np.ndarray, cams: np.ndar
         bop_io.save_png(scene_dir / "rgb" / f"{i:06d}.png", img)
         bop_io.save_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png", mask)
         bop_io.save_mask(scene_dir / "mask" / f"{i:06d}_000000.png", mask)
-        ys, xs = np.nonzero(mask)
-        box = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+        box = list(bop_io.mask_bbox(mask))
         cams_json[str(i)] = {"cam_K": K.ravel().tolist(), "depth_scale": 1.0,
                              "cam_R_w2c": cam_from_world[:3, :3].ravel().tolist(),
                              "cam_t_w2c": cam_from_world[:3, 3].tolist()}

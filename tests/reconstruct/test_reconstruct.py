@@ -305,6 +305,23 @@ def test_cli_bad_input_names_frames(tmp_path, capsys):
     assert rc == 2 and "5, 6" in err
 
 
+def test_box_centre_is_the_masks_centre_with_bop_boxes(tmp_path):
+    """The 2D box centre of the centre term is the middle of the mask's extreme pixels, whether it comes
+    from scene_gt_info's bbox_visib (BOP's calc_2d_bbox: w = x_max - x_min) or from the mask itself."""
+    d = _scene_copy(tmp_path)
+    from nerfpose.datasets.bop_io import load_mask
+
+    def extremes_centre(i):
+        ys, xs = np.nonzero(load_mask(d / "mask_visib" / f"{i:06d}_000000.png"))
+        return [(xs.min() + xs.max()) / 2.0, (ys.min() + ys.max()) / 2.0]
+
+    sc = load_scene(d, max_size=None)
+    want = np.array([extremes_centre(i) for i in sc.im_ids])
+    np.testing.assert_allclose(sc.box_centre, want, atol=1e-9)
+    (d / "scene_gt_info.json").unlink()
+    np.testing.assert_allclose(load_scene(d, max_size=None).box_centre, want, atol=1e-9)
+
+
 def test_missing_mask_message_names_frame(tmp_path):
     d = _scene_copy(tmp_path)
     for sub in ("mask_visib", "mask"):

@@ -94,8 +94,7 @@ def make_tiny_dataset(root: Path, n_train: int = 12, n_test: int = 4, width: int
             bop_io.save_mask(sdir / "mask" / f"{im_id:06d}_000000.png", out.mask)
             nocs = encode_nocs_png(mapping.to_nocs(out.xyz_obj), out.mask)
             bop_io.save_png(sdir / "nocs" / f"{im_id:06d}_000000.png", nocs)
-            ys, xs = np.nonzero(out.mask)
-            box = (int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1))
+            box = bop_io.mask_bbox(out.mask)
             cams[im_id] = bop_io.SceneCamera(K=K)
             gts[im_id] = [bop_io.GtInstance(obj_id=1, R=T[:3, :3], t=T[:3, 3])]
             npx = int(out.mask.sum())

@@ -311,8 +311,7 @@ def lego_scene(src: Path, dst: Path, size: int = 200, mm_per_unit: float = 100.0
         bop_io.save_png(dst / "alpha" / f"{i:06d}.png", im[..., 3])
         bop_io.save_mask(dst / "mask_visib" / f"{i:06d}_000000.png", m)
         cams[i] = bop_io.SceneCamera(K=K, R_w2c=cam_from_board[:3, :3], t_w2c=cam_from_board[:3, 3])
-        ys, xs = np.nonzero(m)
-        box = (int(xs.min()), int(ys.min()), int(np.ptp(xs) + 1), int(np.ptp(ys) + 1))
+        box = bop_io.mask_bbox(m)
         info[i] = [bop_io.GtInfo(box, box, int(m.sum()), int(m.sum()), int(m.sum()), 1.0)]
     bop_io.save_scene_camera(dst / "scene_camera.json", cams)
     bop_io.save_scene_gt_info(dst / "scene_gt_info.json", info)

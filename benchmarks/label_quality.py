@@ -66,7 +66,7 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
             "p5": float(np.percentile(ious, 5)), "min": float(ious.min()),
             "box_med": float(np.median(boxerr)), "box_max": float(boxerr.max()), "box_p95": float(np.percentile(boxerr, 95)),
             "box_le2": float(np.mean(boxerr <= 2)), "flagged": sum(bool(f) for f in res.flags.values()),
-            "s_per_frame": dt / len(ids), "ious": ious, "box_worst": worst[1]}
+            "s_per_frame": dt / len(ids), "ious": ious, "boxerr": boxerr, "box_worst": worst[1]}
 
 
 def dtu_rows(data: Path) -> list[dict]:
@@ -114,17 +114,19 @@ def main() -> None:
               f"(refine={args.refine}); box error = largest |edge difference| of bbox_visib, px")
         print(f"{'object':9s} {'seed':>4s} {'median':>7s} {'p5':>7s} {'min':>7s} {'box med':>7s} "
               f"{'box p95':>7s} {'box max':>7s} {'box<=2':>6s} {'flag':>4s} {'s/frame':>7s}  worst box edge")
-        allv = []
+        allv, allb = [], []
         for obj in args.objects.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
                 r = synth_row(obj, seed, args.frames, size, args.work, args.refine)
                 allv.append(r["ious"])
+                allb.append(r["boxerr"])
                 print(f"{obj:9s} {seed:4d} {r['median']:7.4f} {r['p5']:7.4f} {r['min']:7.4f} {r['box_med']:7.1f} "
                       f"{r['box_p95']:7.1f} {r['box_max']:7.1f} {r['box_le2']:6.2f} {r['flagged']:4d} {r['s_per_frame']:7.2f}  "
                       f"{r['box_worst']}",
                       flush=True)
-        v = np.concatenate(allv)
-        print(f"{'all':9s} {'':4s} {np.median(v):7.4f} {np.percentile(v, 5):7.4f} {v.min():7.4f}")
+        v, b = np.concatenate(allv), np.concatenate(allb)
+        print(f"{'all':9s} {'':4s} {np.median(v):7.4f} {np.percentile(v, 5):7.4f} {v.min():7.4f} {np.median(b):7.1f} "
+              f"{np.percentile(b, 95):7.1f} {b.max():7.1f} {np.mean(b <= 2):6.3f}")
     if args.dtu:
         data = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
         print("\nDTU scan 37 (8 real views, 1600x1200), IoU vs the real masks")

@@ -169,6 +169,16 @@ class BoardConfig:
             shadow on it (the peel's shadow test). Lit paper: blob 0.0014-0.0018, dark 0, thin (a
             cream mug) 0.014-0.018, box (a white face) 0.027; shadowed paper: blob, dark 0-0.0002,
             thin 0.12-0.16, box 0.04-0.05.
+        colour_peel_layers: last, up to this many outline layers whose colour is the background's
+            next to them rather than the object's are peeled (see :func:`peel_colour_strips`; 0: off):
+            the strips of contact shadow, far table and sheet edge the models leave (40 frames x 15
+            rows: boxes within 2 px 91.6 % -> 96.2 % of the frames, p95 <= 2 px in 4 -> 11 rows; IoU
+            median -0.0003..+0.0023, p5 -0.0035..+0.0037).
+        colour_peel_radius_px, colour_peel_inner_px: how far (px at 640 px width) the background's and
+            the object's reference colours are looked for around an outline pixel.
+        colour_peel_ratio, colour_peel_max_dist: a pixel goes when its distance to the background's
+            nearest colour is below this fraction of its distance to the object's, and below this many
+            grey levels (sum over R, G, B).
     """
 
     px_per_mm: float = 4.0
@@ -218,6 +228,11 @@ class BoardConfig:
     peel_px: int = 3
     peel_dark_print: bool = True
     tone_gate_fraction: float = 0.005
+    colour_peel_layers: int = 5
+    colour_peel_radius_px: float = 4.0
+    colour_peel_inner_px: float = 6.0
+    colour_peel_ratio: float = 0.5
+    colour_peel_max_dist: float = 20.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -936,11 +951,10 @@ def refine_off_model(rgb: np.ndarray, mask: np.ndarray, cls: np.ndarray, band_px
     gc[m] = cv2.GC_FGD
     gc[unk[y0:y1, x0:x1]] = cv2.GC_PR_FGD
     img = np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1])
-    bgd = np.zeros((1, 65), np.float64)
-    fgd = np.zeros((1, 65), np.float64)
-    cv2.grabCut(img, gc, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
+    from nerfpose.labeling.grabcut import run_grabcut
+
     out = mask.copy()
-    out[y0:y1, x0:x1] = np.isin(gc, (cv2.GC_FGD, cv2.GC_PR_FGD)) & m
+    out[y0:y1, x0:x1] = run_grabcut(img, gc, iters) & m
     return out
 
 
@@ -1135,6 +1149,78 @@ def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: n
         m &= ~drop
         peeled |= drop
     return m, peeled
+
+
+def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radius_px: float = 4.0,
+                       inner_px: float = 6.0, gap_px: int = 2, ratio: float = 0.5,
+                       max_dist: float = 20.0) -> np.ndarray:
+    """``mask`` (H, W) bool less the outline layers (up to ``layers``) whose colour is the background's
+    next to them, not the object's.
+
+    What the board's and the table's models leave of the hull's overshoot is a strip 1-5 px wide along
+    the outline: a contact shadow where the windowed shadow test fails, a sliver of the far table or
+    of the sheet's edge above the object that GrabCut gave to it. It moves a box edge by those pixels
+    (40-frame table, before: 8.4 % of the boxes more than 2 px out, nearly all of them too large)
+    and costs little IoU. Per layer, an outline pixel (8-neighbour outside the mask) is compared, by
+    the sum of absolute RGB differences, with its nearest colour among the pixels outside the mask at
+    least ``gap_px`` from it within ``radius_px`` (``d_out``), and among the mask's pixels at least
+    ``gap_px`` inside the outline within ``inner_px`` (``d_in``); it goes when ``d_out < ratio *
+    d_in`` and ``d_out < max_dist`` (grey levels). A pixel with no object pixel that deep within
+    ``inner_px`` stays (a thin part, a corner's tip: no colour to compare with). The nearest colour,
+    not a mean, so that a textured object or background is its own reference. What it cannot tell
+    apart: an object's dark outline over the black print (the box's apex: s0 f29 top edge 1 -> 3 px,
+    s2 f32 2 -> 4 px), and a strip thicker than the reference gap whose own deep pixels are its
+    reference (cylinder s1 f29: 5 px of paper above the rim, left).
+    ``rgb`` (H, W, 3) uint8.
+    """
+    import cv2
+
+    if layers <= 0 or not mask.any():
+        return mask
+    H, W = mask.shape
+    R, Ri, g = float(radius_px), float(inner_px), max(int(gap_px), 1)
+    Rm = int(np.ceil(max(R, Ri)))
+    ys, xs = np.nonzero(mask)
+    pad = Rm + g + 2
+    y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, H)
+    x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, W)
+    img = rgb[y0:y1, x0:x1].astype(np.int16)
+    m = mask[y0:y1, x0:x1].copy()
+    h, w = m.shape
+    offs = [(dy, dx) for dy in range(-Rm, Rm + 1) for dx in range(-Rm, Rm + 1)
+            if 0 < dy * dy + dx * dx <= max(R, Ri) ** 2]
+    k3 = np.ones((3, 3), np.uint8)
+    k_in = np.ones((2 * g + 1, 2 * g + 1), np.uint8)
+    k_out = np.ones((2 * g - 1, 2 * g - 1), np.uint8)
+    for _ in range(int(layers)):
+        mu = m.astype(np.uint8)
+        outline = m & ~(cv2.erode(mu, k3, borderType=cv2.BORDER_CONSTANT, borderValue=1) > 0)
+        inner = (cv2.erode(mu, k_in, borderType=cv2.BORDER_CONSTANT, borderValue=1) > 0) & ~outline
+        outer = ~(cv2.dilate(mu, k_out) > 0) if g > 1 else ~m
+        py, px = np.nonzero(outline)
+        if len(py) == 0:
+            break
+        c = img[py, px]
+        d_in = np.full(len(py), np.iinfo(np.int16).max, np.int32)
+        d_out = d_in.copy()
+        for dy, dx in offs:
+            yy, xx = py + dy, px + dx
+            ok = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+            yy, xx = np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)
+            d = np.abs(img[yy, xx] - c).sum(1, dtype=np.int32)
+            r2 = dy * dy + dx * dx
+            if r2 <= Ri * Ri:
+                d_in = np.where(ok & inner[yy, xx], np.minimum(d_in, d), d_in)
+            if r2 <= R * R:
+                d_out = np.where(ok & outer[yy, xx], np.minimum(d_out, d), d_out)
+        has_in = d_in < np.iinfo(np.int16).max
+        drop = has_in & (d_out < ratio * d_in) & (d_out < max_dist)
+        if not drop.any():
+            break
+        m[py[drop], px[drop]] = False
+    out = mask.copy()
+    out[y0:y1, x0:x1] = m
+    return out
 
 
 def refine_edge_coverage(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, board_px: np.ndarray,
@@ -1371,6 +1457,11 @@ def label_board(
             if cfg.edge_coverage:
                 m = _clean(refine_edge_coverage(rgb_im, m, pred, cov_board, cfg.edge_min_contrast),
                            cfg.min_component_px)
+        if cfg.colour_peel_layers > 0 and m.any():
+            m = _clean(peel_colour_strips(rgb_im, m, cfg.colour_peel_layers, cfg.colour_peel_radius_px * px_scale,
+                                          cfg.colour_peel_inner_px * px_scale, max(int(round(2 * px_scale)), 1),
+                                          cfg.colour_peel_ratio, cfg.colour_peel_max_dist),
+                       cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 

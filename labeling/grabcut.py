@@ -22,9 +22,18 @@ def _crop_box(x0: int, y0: int, x1: int, y1: int, W: int, H: int, margin: float)
     return max(0, x0 - m), max(0, y0 - m), min(W, x1 + m), min(H, y1 + m)
 
 
-def _run_grabcut(img_bgr: np.ndarray, gc_mask: np.ndarray, iters: int, rect=None) -> np.ndarray:
+#: OpenCV's grabCut starts its colour models by k-means seeded from OpenCV's global RNG, so a mask would
+#: depend on what ran before it in the process (the 40-frame label table: 10-15 of 20 frames differ by
+#: a few pixels between seeds); the RNG is reseeded with this before every call.
+GRABCUT_SEED = 0
+
+
+def run_grabcut(img_bgr: np.ndarray, gc_mask: np.ndarray, iters: int, rect=None) -> np.ndarray:
+    """GrabCut (``cv2.grabCut``) from ``rect`` or, without it, from the ``gc_mask`` labels; (h, w) bool
+    of the pixels it calls (probably) foreground. Reseeds OpenCV's RNG (:data:`GRABCUT_SEED`)."""
     import cv2
 
+    cv2.setRNGSeed(GRABCUT_SEED)
     bgd = np.zeros((1, 65), np.float64)
     fgd = np.zeros((1, 65), np.float64)
     m = gc_mask.copy()
@@ -76,9 +85,9 @@ def grabcut_box(rgb: np.ndarray, box_xywh, iters: int = 5, max_side: int = 640, 
         gc[:] = cv2.GC_PR_FGD
         gc[[0, -1], :] = cv2.GC_PR_BGD
         gc[:, [0, -1]] = cv2.GC_PR_BGD
-        fg = _run_grabcut(small, gc, iters)
+        fg = run_grabcut(small, gc, iters)
     else:
-        fg = _run_grabcut(small, gc, iters, rect=(bx0, by0, bx1 - bx0, by1 - by0))
+        fg = run_grabcut(small, gc, iters, rect=(bx0, by0, bx1 - bx0, by1 - by0))
     fg = _upscale(fg, crop.shape[1], crop.shape[0], s, small, crop)
     out[cy0:cy1, cx0:cx1] = fg
     out[:, :x0] = False
@@ -143,7 +152,7 @@ def grabcut_refine(
         gcs = cv2.resize(gc, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
     else:
         small, gcs = np.ascontiguousarray(crop), gc
-    fg = _run_grabcut(small, gcs, iters)
+    fg = run_grabcut(small, gcs, iters)
     fg = _upscale(fg, crop.shape[1], crop.shape[0], s, small, crop)
     # Keep the sure regions as they were seeded (upscaling may blur them).
     fg = np.where(gc == cv2.GC_FGD, True, np.where(gc == cv2.GC_BGD, False, fg))

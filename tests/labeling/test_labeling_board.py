@@ -694,3 +694,59 @@ def test_object_print_likeness_per_tone_from_the_deep_interior():
     assert f_dark == 0.0
     assert 0.55 < f_light < 0.65
     assert object_print_likeness({1: np.zeros(shape, bool)}, {1: (dark, light)}, {1: looks}, 14.0) == (0.0, 0.0)
+
+
+def test_colour_peel_removes_background_strips_and_keeps_the_object():
+    """A strip of shadowed board 3 px wide along the object's bottom and a sliver of table 2 px high
+    above it (both in the mask, both the colour of the background next to them) go; the object stays
+    whole, its textured interior, its apex and a thin part of its own colour included; a strip of the
+    object's own colour (the object is larger than the background says) stays."""
+    from nerfpose.labeling.board_method import peel_colour_strips
+
+    rng = np.random.default_rng(0)
+    shape = (90, 120)
+    img = np.zeros(shape + (3,), np.uint8)
+    img[:45] = (150, 100, 60)  # the table above
+    img[45:] = (200, 200, 200)  # the paper below
+    img[62:70] = (90, 90, 90)  # its shadow under the object
+    body = _box(shape, 30, 62, 30, 90)
+    rows = np.arange(shape[0])[:, None]
+    cols = np.arange(shape[1])[None, :]
+    apex = (rows >= 20) & (rows < 30) & (np.abs(cols - 60) <= (rows - 20))  # a triangle on top
+    wire = _box(shape, 40, 55, 90, 93)  # a thin part, 3 px wide
+    obj = body | apex | wire
+    tex = rng.integers(0, 2, shape).astype(bool)
+    img[obj] = np.where(tex[obj, None], (30, 60, 200), (40, 160, 60)).astype(np.uint8)
+    img = np.clip(img.astype(np.int16) + rng.integers(-3, 4, img.shape), 0, 255).astype(np.uint8)
+    shadow_strip = _box(shape, 62, 65, 32, 88)
+    table_sliver = _box(shape, 28, 30, 32, 48) & ~obj  # on the body's top, left of the apex
+    mask = obj | shadow_strip | table_sliver
+    out = peel_colour_strips(img, mask, layers=5)
+    assert out[obj].all()
+    assert not out[shadow_strip].any() and not out[table_sliver].any()
+    assert np.array_equal(peel_colour_strips(img, mask, layers=0), mask)
+    # the object's colour beyond its outline is the object's, not a background strip
+    img2 = img.copy()
+    img2[shadow_strip] = img[58:61, 32:88].reshape(-1, 3)[: int(shadow_strip.sum())]
+    out2 = peel_colour_strips(img2, obj | shadow_strip, layers=5)
+    assert out2[shadow_strip].sum() >= 0.9 * shadow_strip.sum()
+
+
+def test_off_model_grabcut_does_not_depend_on_what_ran_before():
+    """OpenCV's grabCut seeds its colour models from OpenCV's global RNG: reseeded before each call, the
+    mask of a frame is the same whatever state that RNG was left in (unseeded, a few pixels differ)."""
+    import cv2
+
+    from nerfpose.labeling.board_method import BOARD, DIFFERENT, UNKNOWN, refine_off_model
+
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (80, 100, 3)).astype(np.uint8)
+    mask = _box((80, 100), 20, 60, 25, 75)
+    cls = np.full((80, 100), BOARD, np.uint8)
+    cls[mask] = DIFFERENT
+    cls[20:35, 25:75] = UNKNOWN
+    outs = []
+    for s in range(8):
+        cv2.setRNGSeed(s)  # whatever ran before left the RNG in this state (unseeded: seed 3 differs)
+        outs.append(refine_off_model(img, mask, cls, 10.0))
+    assert all(np.array_equal(outs[0], o) for o in outs)

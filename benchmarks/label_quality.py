@@ -13,7 +13,7 @@ Real (--dtu): DTU scan 37 (../shared/data/dtu_scan37_neus_subset): GrabCut from 
 masks, then the multi-view visual-hull refinement with the given cameras.
 
     python benchmarks/label_quality.py [--objects blob,box,cylinder,thin,dark] [--seeds 0,1,2]
-        [--frames 150] [--size 640x480] [--work /tmp/nerfpose_label_bench] [--dtu] [--refine grabcut]
+        [--frames 150] [--size 640x480] [--work /tmp/nerfpose_label_bench] [--dtu] [--refine grabcut] [--keep]
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path, refine: str) -> dict:
+def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path, refine: str,
+              keep: bool = False) -> dict:
     from nerfpose.capture.board import load_board
     from nerfpose.datasets.bop_io import load_mask, load_scene_camera
     from nerfpose.datasets.synth import SynthConfig, make_capture
@@ -49,6 +50,8 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
     res = label_board(scene.rgb, ids, {i: cams[i].K for i in ids}, {i: cams[i].cam_from_world for i in ids},
                       spec, scene.width, scene.height, BoardConfig(refine=refine))
     dt = time.perf_counter() - t0
+    if keep:
+        np.savez_compressed(cap / f"board_masks_{refine}.npz", **{f"{i:06d}": res.masks[i] for i in ids})
     ious, boxerr, worst = [], [], (0.0, "")
     for i in ids:
         gt = load_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png")
@@ -105,6 +108,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/nerfpose_label_bench"))
     ap.add_argument("--refine", default="none", choices=("none", "grabcut"))
     ap.add_argument("--dtu", action="store_true", help="also the real DTU table")
+    ap.add_argument("--keep", action="store_true",
+                    help="keep each capture's masks (board_masks_<refine>.npz beside it, under --work)")
     ap.add_argument("--no-synth", action="store_true")
     args = ap.parse_args()
     size = tuple(int(x) for x in args.size.lower().split("x"))
@@ -117,7 +122,7 @@ def main() -> None:
         allv, allb = [], []
         for obj in args.objects.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
-                r = synth_row(obj, seed, args.frames, size, args.work, args.refine)
+                r = synth_row(obj, seed, args.frames, size, args.work, args.refine, args.keep)
                 allv.append(r["ious"])
                 allb.append(r["boxerr"])
                 print(f"{obj:9s} {seed:4d} {r['median']:7.4f} {r['p5']:7.4f} {r['min']:7.4f} {r['box_med']:7.1f} "

@@ -169,6 +169,13 @@ class BoardConfig:
             shadow on it (the peel's shadow test). Lit paper: blob 0.0014-0.0018, dark 0, thin (a
             cream mug) 0.014-0.018, box (a white face) 0.027; shadowed paper: blob, dark 0-0.0002,
             thin 0.12-0.16, box 0.04-0.05.
+        colour_gate: where the tone gate leaves a tone alone, the board the frame explains as lit or
+            shadowed board in a colour the object does not show in that frame (see
+            :func:`object_colour_likeness`) is trimmed at any depth, retrimmed and peeled all the same
+            (box s1 f20: 8 px of lit paper beside the box's red face, the tone gate closed by its white
+            face; the left edge 3 -> 0 px out, IoU 0.9689 -> 0.9779).
+        colour_gate_bin, colour_gate_fraction: the object's colour histogram's bin (grey levels per
+            channel) and the fraction of its pixels that a colour's bin and its 26 neighbours must hold.
         colour_peel_layers: last, up to this many outline layers whose colour is the background's
             next to them rather than the object's are peeled (see :func:`peel_colour_strips`; 0: off):
             the strips of contact shadow, far table and sheet edge the models leave (40 frames x 15
@@ -228,6 +235,9 @@ class BoardConfig:
     peel_px: int = 3
     peel_dark_print: bool = True
     tone_gate_fraction: float = 0.005
+    colour_gate: bool = True
+    colour_gate_bin: int = 16
+    colour_gate_fraction: float = 0.002
     colour_peel_layers: int = 5
     colour_peel_radius_px: float = 4.0
     colour_peel_inner_px: float = 6.0
@@ -1076,6 +1086,40 @@ def object_print_likeness(silhouettes: dict[int, np.ndarray], tones: dict[int, t
     return tuple(float(n[t, 1] / n[t, 0]) if n[t, 0] else 0.0 for t in (0, 1))
 
 
+def object_colour_likeness(rgb: np.ndarray, sil: np.ndarray, cls: np.ndarray, deep_px: float,
+                           bin_size: int = 16, min_fraction: float = 0.002, min_count: int = 3) -> np.ndarray:
+    """(H, W) bool: the pixels whose colour the object shows in this frame.
+
+    The object's colours are those of the hull's silhouette ``sil`` (H, W) bool deeper than
+    ``deep_px`` (object, whatever it looks like) and of its pixels the board's and the table's
+    models call DIFFERENT (``cls`` (H, W) uint8, the classes of :func:`classify_pixels`) 2 px in or
+    deeper (the object's outline where it stands out: a cream rim over the black print). A colour is
+    the object's when, in a histogram of ``bin_size`` grey levels per channel, its bin and the 26
+    around it hold at least ``min_fraction`` of those pixels (and ``min_count``). Board that the
+    frame explains as board in a colour the object does not show is no object surface that passes
+    for the print: the trims and the peel take it whatever the print tone gate says
+    (``BoardConfig.colour_gate``). ``rgb`` (H, W, 3) uint8."""
+    import cv2
+
+    like = np.zeros(sil.shape, bool)
+    if not sil.any():
+        return like
+    d = cv2.distanceTransform(sil.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    ref = sil & ((d > deep_px) | ((cls == DIFFERENT) & (d > 2.0)))
+    n = int(ref.sum())
+    if n == 0:
+        return like
+    nb = 256 // int(bin_size) + (256 % int(bin_size) > 0)
+    q = (rgb.astype(np.int32) // int(bin_size))
+    idx = (q[..., 0] * nb + q[..., 1]) * nb + q[..., 2]
+    hist = np.bincount(idx[ref], minlength=nb ** 3).reshape(nb, nb, nb)
+    hp = np.pad(hist, 1)
+    near = sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
+               for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
+    ok = near >= max(int(min_count), float(min_fraction) * n)
+    return ok.reshape(-1)[idx]
+
+
 def retrim_explained(mask: np.ndarray, explained: np.ndarray, band_px: float | None, passes: int,
                      min_px: int = 0) -> np.ndarray:
     """``mask`` (H, W) bool trimmed again, up to ``passes`` times, of the ``explained`` (H, W) bool
@@ -1429,9 +1473,18 @@ def label_board(
         if cfg.trim_print_deep and explained.get(im) is not None:
             on_print = print_sure_board(refl, cov, board_px, board_px & explained[im], cfg.shadow_window)
             sure = on_print if sure is None else sure | on_print
+        alien = None  # board in a colour the object does not show (object_colour_likeness)
+        if cfg.colour_gate and explained.get(im) is not None:
+            alien = ~object_colour_likeness(rgb_im, P, classes[im], deep_px, cfg.colour_gate_bin,
+                                            cfg.colour_gate_fraction)
+            alien_board = board_px & explained[im] & ~ambig[im] & alien
+            sure = alien_board if sure is None else sure | alien_board
         m = _clean(trim_to_board(P, board_px, band_px, sure), cfg.min_component_px)
-        if cfg.retrim_passes > 0 and m.any() and explained.get(im) is not None and any(tone_ok_lit):
+        if cfg.retrim_passes > 0 and m.any() and explained.get(im) is not None and (any(tone_ok_lit) or
+                                                                                      alien is not None):
             ok_tone = np.where(refl >= 0.5, tone_ok_lit[1], tone_ok_lit[0])
+            if alien is not None:
+                ok_tone = ok_tone | alien
             m = retrim_explained(m, board_px & explained[im] & ~ambig[im] & ok_tone, band_px, cfg.retrim_passes,
                                  cfg.min_component_px)
         fl = []
@@ -1448,10 +1501,13 @@ def label_board(
             if cfg.peel_px > 0:
                 inner = cv2.erode(sheet0[im].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
                 light = refl >= 0.5
+                use_lit = np.where(light, tone_ok_lit[1], tone_ok_lit[0])
+                use_shadow = np.where(light, tone_ok_shadow[1], tone_ok_shadow[0])
+                if alien is not None:
+                    use_lit, use_shadow = use_lit | alien, use_shadow | alien
                 m, peeled = peel_board_outline(rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im),
-                                               inner & np.where(light, tone_ok_lit[1], tone_ok_lit[0]), cfg,
-                                               int(round(cfg.peel_px * px_scale)),
-                                               inner & np.where(light, tone_ok_shadow[1], tone_ok_shadow[0]))
+                                               inner & use_lit, cfg, int(round(cfg.peel_px * px_scale)),
+                                               inner & use_shadow)
                 m = _clean(m, cfg.min_component_px)
                 cov_board = cov_board | peeled
             if cfg.edge_coverage:

@@ -732,6 +732,43 @@ def test_colour_peel_removes_background_strips_and_keeps_the_object():
     assert out2[shadow_strip].sum() >= 0.9 * shadow_strip.sum()
 
 
+def test_colour_gate_trims_board_in_colours_the_object_does_not_show():
+    """The hull overshoots 10 px onto the white paper left of a red object with a cream rim 3 px wide;
+    the rim passes for the paper where it lies over it (BOARD there) and stands out over the black
+    print (DIFFERENT). The paper's white is no colour the object shows: that board goes at any depth,
+    the first band's 6 px and the 4 px beyond; the cream rim (the object's: seen DIFFERENT elsewhere
+    in the frame) stays beyond the band, and the red body."""
+    from nerfpose.labeling.board_method import BOARD, DIFFERENT, object_colour_likeness, trim_to_board
+
+    rng = np.random.default_rng(0)
+    shape = (80, 120)
+    cols = np.arange(shape[1])[None, :]
+    img = np.zeros(shape + (3,), np.uint8)
+    img[:, :60] = (235, 235, 235)  # the paper on the left
+    img[:, 60:] = (40, 40, 40)  # the black print on the right
+    obj = _box(shape, 15, 65, 30, 90)
+    rim = obj & ~_box(shape, 18, 62, 33, 87)
+    img[obj] = (180, 40, 30)
+    img[rim] = (250, 235, 200)  # cream: 15-35 grey levels from the paper's white per channel
+    img = np.clip(img.astype(np.int16) + rng.integers(-2, 3, img.shape), 0, 255).astype(np.uint8)
+    sil = _box(shape, 15, 65, 20, 90)  # the hull's silhouette: 10 px too far left
+    board = ~obj | (rim & (cols < 60))  # the rim over the paper passes for it
+    cls = np.where(board, BOARD, DIFFERENT).astype(np.uint8)
+    like = object_colour_likeness(img, sil, cls, deep_px=14.0)
+    assert like[obj].all()  # the body and the whole rim, over the paper too
+    assert not like[~obj].any()  # the paper and the black print
+    first = trim_to_board(sil, board, band_px=6.0)
+    assert not first[22:58, 20:26].any() and first[22:58, 27:30].all()  # 4 px of paper beyond the band
+    out = trim_to_board(sil, board, band_px=6.0, sure_px=board & ~like)
+    assert not out[:, :30].any()  # the paper, at any depth
+    assert out[22:58, 30:33].all() and out[obj & ~rim].all()  # the rim beyond the band, the body
+    # an object of the paper's own colour gives no such licence
+    img2 = img.copy()
+    img2[obj & ~rim] = (235, 235, 235)
+    assert object_colour_likeness(img2, sil, cls, deep_px=14.0)[40, 22]
+    assert not object_colour_likeness(img, np.zeros(shape, bool), cls, deep_px=14.0).any()
+
+
 def test_off_model_grabcut_does_not_depend_on_what_ran_before():
     """OpenCV's grabCut seeds its colour models from OpenCV's global RNG: reseeded before each call, the
     mask of a frame is the same whatever state that RNG was left in (unseeded, a few pixels differ)."""

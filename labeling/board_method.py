@@ -176,6 +176,8 @@ class BoardConfig:
             face; the left edge 3 -> 0 px out, IoU 0.9689 -> 0.9779).
         colour_gate_bin, colour_gate_fraction: the object's colour histogram's bin (grey levels per
             channel) and the fraction of its pixels that a colour's bin and its 26 neighbours must hold.
+        colour_gate_ring_px, colour_gate_ratio: and at least this fraction of what they hold of the
+            ring this wide (px at 640 px width) around the hull's silhouette.
         colour_peel_layers: last, up to this many outline layers whose colour is the background's
             next to them rather than the object's are peeled (see :func:`peel_colour_strips`; 0: off):
             the strips of contact shadow, far table and sheet edge the models leave (40 frames x 15
@@ -186,6 +188,9 @@ class BoardConfig:
         colour_peel_ratio, colour_peel_max_dist: a pixel goes when its distance to the background's
             nearest colour is below this fraction of its distance to the object's, and below this many
             grey levels (sum over R, G, B).
+        colour_peel_alien_max_dist: with ``colour_gate``, an outline pixel in a colour the object does
+            not show goes when its distance to the background's nearest colour is below this, whatever
+            the mask holds inside it (a strip of textured table 3-5 px thick).
     """
 
     px_per_mm: float = 4.0
@@ -238,11 +243,14 @@ class BoardConfig:
     colour_gate: bool = True
     colour_gate_bin: int = 16
     colour_gate_fraction: float = 0.002
+    colour_gate_ring_px: float = 10.0
+    colour_gate_ratio: float = 0.1
     colour_peel_layers: int = 5
     colour_peel_radius_px: float = 4.0
     colour_peel_inner_px: float = 6.0
     colour_peel_ratio: float = 0.5
     colour_peel_max_dist: float = 20.0
+    colour_peel_alien_max_dist: float = 40.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1087,7 +1095,8 @@ def object_print_likeness(silhouettes: dict[int, np.ndarray], tones: dict[int, t
 
 
 def object_colour_likeness(rgb: np.ndarray, sil: np.ndarray, cls: np.ndarray, deep_px: float,
-                           bin_size: int = 16, min_fraction: float = 0.002, min_count: int = 3) -> np.ndarray:
+                           bin_size: int = 16, min_fraction: float = 0.002, min_count: int = 3,
+                           ring_px: float = 10.0, min_ratio: float = 0.1) -> np.ndarray:
     """(H, W) bool: the pixels whose colour the object shows in this frame.
 
     The object's colours are those of the hull's silhouette ``sil`` (H, W) bool deeper than
@@ -1095,7 +1104,11 @@ def object_colour_likeness(rgb: np.ndarray, sil: np.ndarray, cls: np.ndarray, de
     models call DIFFERENT (``cls`` (H, W) uint8, the classes of :func:`classify_pixels`) 2 px in or
     deeper (the object's outline where it stands out: a cream rim over the black print). A colour is
     the object's when, in a histogram of ``bin_size`` grey levels per channel, its bin and the 26
-    around it hold at least ``min_fraction`` of those pixels (and ``min_count``). Board that the
+    around it hold at least ``min_fraction`` of those pixels (and ``min_count``), and at least
+    ``min_ratio`` times the fraction they hold of the pixels outside the silhouette within
+    ``ring_px`` of it: a strip of the background inside the silhouette (the hull's overshoot,
+    DIFFERENT where the table's model fails) is a far larger part of what lies around the
+    silhouette than of what lies in it. Board that the
     frame explains as board in a colour the object does not show is no object surface that passes
     for the print: the trims and the peel take it whatever the print tone gate says
     (``BoardConfig.colour_gate``). ``rgb`` (H, W, 3) uint8."""
@@ -1117,6 +1130,16 @@ def object_colour_likeness(rgb: np.ndarray, sil: np.ndarray, cls: np.ndarray, de
     near = sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
                for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
     ok = near >= max(int(min_count), float(min_fraction) * n)
+    if ring_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(ring_px)) + 1,) * 2)
+        ring = (cv2.dilate(sil.astype(np.uint8), k) > 0) & ~sil
+        n_out = int(ring.sum())
+        if n_out:
+            h_out = np.bincount(idx[ring], minlength=nb ** 3).reshape(nb, nb, nb)
+            hp = np.pad(h_out, 1)
+            near_out = sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
+                           for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
+            ok &= near / n >= float(min_ratio) * near_out / n_out
     return ok.reshape(-1)[idx]
 
 
@@ -1197,7 +1220,8 @@ def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: n
 
 def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radius_px: float = 4.0,
                        inner_px: float = 6.0, gap_px: int = 2, ratio: float = 0.5,
-                       max_dist: float = 20.0) -> np.ndarray:
+                       max_dist: float = 20.0, alien: np.ndarray | None = None,
+                       alien_max_dist: float = 40.0) -> np.ndarray:
     """``mask`` (H, W) bool less the outline layers (up to ``layers``) whose colour is the background's
     next to them, not the object's.
 
@@ -1215,6 +1239,10 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
     apart: an object's dark outline over the black print (the box's apex: s0 f29 top edge 1 -> 3 px,
     s2 f32 2 -> 4 px), and a strip thicker than the reference gap whose own deep pixels are its
     reference (cylinder s1 f29: 5 px of paper above the rim, left).
+    With ``alien`` (H, W) bool, the pixels in a colour the object does not show
+    (:func:`object_colour_likeness`), an outline pixel there also goes when ``d_out <
+    alien_max_dist``, whatever the mask holds inside it: a strip of textured table 3-5 px thick
+    (its own pixels its reference, its texture beyond ``max_dist``).
     ``rgb`` (H, W, 3) uint8.
     """
     import cv2
@@ -1230,6 +1258,7 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
     x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, W)
     img = rgb[y0:y1, x0:x1].astype(np.int16)
     m = mask[y0:y1, x0:x1].copy()
+    al = None if alien is None else alien[y0:y1, x0:x1]
     h, w = m.shape
     offs = [(dy, dx) for dy in range(-Rm, Rm + 1) for dx in range(-Rm, Rm + 1)
             if 0 < dy * dy + dx * dx <= max(R, Ri) ** 2]
@@ -1259,6 +1288,8 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
                 d_out = np.where(ok & outer[yy, xx], np.minimum(d_out, d), d_out)
         has_in = d_in < np.iinfo(np.int16).max
         drop = has_in & (d_out < ratio * d_in) & (d_out < max_dist)
+        if al is not None:
+            drop |= al[py, px] & (d_out < alien_max_dist)
         if not drop.any():
             break
         m[py[drop], px[drop]] = False
@@ -1473,10 +1504,12 @@ def label_board(
         if cfg.trim_print_deep and explained.get(im) is not None:
             on_print = print_sure_board(refl, cov, board_px, board_px & explained[im], cfg.shadow_window)
             sure = on_print if sure is None else sure | on_print
-        alien = None  # board in a colour the object does not show (object_colour_likeness)
-        if cfg.colour_gate and explained.get(im) is not None:
+        alien = None  # the pixels in a colour the object does not show (object_colour_likeness)
+        if cfg.colour_gate:
             alien = ~object_colour_likeness(rgb_im, P, classes[im], deep_px, cfg.colour_gate_bin,
-                                            cfg.colour_gate_fraction)
+                                            cfg.colour_gate_fraction, ring_px=cfg.colour_gate_ring_px * px_scale,
+                                            min_ratio=cfg.colour_gate_ratio)
+        if alien is not None and explained.get(im) is not None:
             alien_board = board_px & explained[im] & ~ambig[im] & alien
             sure = alien_board if sure is None else sure | alien_board
         m = _clean(trim_to_board(P, board_px, band_px, sure), cfg.min_component_px)
@@ -1516,7 +1549,8 @@ def label_board(
         if cfg.colour_peel_layers > 0 and m.any():
             m = _clean(peel_colour_strips(rgb_im, m, cfg.colour_peel_layers, cfg.colour_peel_radius_px * px_scale,
                                           cfg.colour_peel_inner_px * px_scale, max(int(round(2 * px_scale)), 1),
-                                          cfg.colour_peel_ratio, cfg.colour_peel_max_dist),
+                                          cfg.colour_peel_ratio, cfg.colour_peel_max_dist, alien,
+                                          cfg.colour_peel_alien_max_dist),
                        cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine

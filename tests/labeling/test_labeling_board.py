@@ -769,6 +769,35 @@ def test_colour_gate_trims_board_in_colours_the_object_does_not_show():
     assert not object_colour_likeness(img, np.zeros(shape, bool), cls, deep_px=14.0).any()
 
 
+def test_colour_peel_takes_a_thick_textured_strip_in_a_colour_the_object_does_not_show():
+    """A strip of wood grain 4 px thick above the object, in the mask: its own deep pixels are its
+    reference and its texture is beyond ``max_dist``, so the plain peel keeps it; told which colours
+    the object does not show, the peel takes it. The object, a pale face of the wood's brightness
+    included, stays whole."""
+    from nerfpose.labeling.board_method import DIFFERENT, object_colour_likeness, peel_colour_strips
+
+    rng = np.random.default_rng(1)
+    shape = (90, 120)
+    rows = np.arange(shape[0])[:, None]
+    cols = np.arange(shape[1])[None, :]
+    grain = 0.5 + 0.5 * np.sin(cols / 2.3 + 3.0 * np.sin(rows / 5.0))
+    img = np.zeros(shape + (3,), np.uint8)
+    wood = np.stack([120 + 90 * grain, 75 + 55 * grain, 40 + 25 * grain], -1)
+    img[:] = np.clip(wood + rng.normal(0, 6, wood.shape), 0, 255).astype(np.uint8)
+    obj = _box(shape, 40, 80, 20, 100)
+    img[obj] = (40, 150, 70)
+    face = _box(shape, 40, 80, 60, 100)
+    img[face] = (170, 170, 180)
+    strip = _box(shape, 36, 40, 22, 98)
+    mask = obj | strip
+    assert peel_colour_strips(img, mask, layers=5)[strip].sum() > 0.5 * strip.sum()
+    cls = np.full(shape, DIFFERENT, np.uint8)
+    alien = ~object_colour_likeness(img, mask, cls, deep_px=14.0)
+    out = peel_colour_strips(img, mask, layers=5, alien=alien)
+    assert not out[strip].any()
+    assert out[obj].all()
+
+
 def test_off_model_grabcut_does_not_depend_on_what_ran_before():
     """OpenCV's grabCut seeds its colour models from OpenCV's global RNG: reseeded before each call, the
     mask of a frame is the same whatever state that RNG was left in (unseeded, a few pixels differ)."""

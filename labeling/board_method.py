@@ -1125,21 +1125,19 @@ def object_colour_likeness(rgb: np.ndarray, sil: np.ndarray, cls: np.ndarray, de
     nb = 256 // int(bin_size) + (256 % int(bin_size) > 0)
     q = (rgb.astype(np.int32) // int(bin_size))
     idx = (q[..., 0] * nb + q[..., 1]) * nb + q[..., 2]
-    hist = np.bincount(idx[ref], minlength=nb ** 3).reshape(nb, nb, nb)
-    hp = np.pad(hist, 1)
-    near = sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
-               for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
-    ok = near >= max(int(min_count), float(min_fraction) * n)
+    def near(px: np.ndarray) -> np.ndarray:  # per bin, the pixels in it and in its 26 neighbours
+        hp = np.pad(np.bincount(idx[px], minlength=nb ** 3).reshape(nb, nb, nb), 1)
+        return sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
+                   for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
+
+    near_in = near(ref)
+    ok = near_in >= max(int(min_count), float(min_fraction) * n)
     if ring_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(ring_px)) + 1,) * 2)
         ring = (cv2.dilate(sil.astype(np.uint8), k) > 0) & ~sil
         n_out = int(ring.sum())
         if n_out:
-            h_out = np.bincount(idx[ring], minlength=nb ** 3).reshape(nb, nb, nb)
-            hp = np.pad(h_out, 1)
-            near_out = sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
-                           for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
-            ok &= near / n >= float(min_ratio) * near_out / n_out
+            ok &= near_in / n >= float(min_ratio) * near(ring) / n_out
     return ok.reshape(-1)[idx]
 
 

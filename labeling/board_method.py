@@ -40,8 +40,9 @@ the windowed shadow test fails next to the object), on the print tones the objec
 (:func:`object_print_likeness`), and the outline pixels the object covers less than half go
 (:func:`refine_edge_coverage`). Where the
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
-decides by colour (:func:`refine_off_model`). Optionally GrabCut refines the whole outline
-(``refine="grabcut"``).
+decides by colour (:func:`refine_off_model`). Last, the masks vote on each other: each is cut to the
+silhouette of the tolerant visual hull of all of them (:func:`consensus_hull`), except where it
+differs from the board. Optionally GrabCut refines the whole outline (``refine="grabcut"``).
 
 Conventions: world = board frame (OpenCV's, mm; z into the table, so the object is at z < 0);
 ``cam_from_board`` (4, 4) mm; OpenCV pinhole ``K`` (3, 3); images (H, W, 3) uint8 RGB.
@@ -50,6 +51,7 @@ Conventions: world = board frame (OpenCV's, mm; z into the table, so the object 
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -191,6 +193,19 @@ class BoardConfig:
         colour_peel_alien_max_dist: with ``colour_gate``, an outline pixel in a colour the object does
             not show goes when its distance to the background's nearest colour is below this, whatever
             the mask holds inside it (a strip of textured table 3-5 px thick).
+        consensus_misses: last, each mask is cut to what the frames' masks allow together (see
+            :func:`consensus_hull`: their visual hull, where a voxel may fall outside this many
+            of them; None: off): the strips of paper, shadow or table one frame took for the object.
+            With ``colour_gate``, the pixels that differ from the board in a colour the object shows
+            (:func:`object_colour_likeness` about the mask) stay: the frame's own evidence (an edge of
+            the object that a few other frames lose over the print).
+        consensus_slack_px: the masks are widened by this much (px at 640 px width) before they vote.
+        consensus_voxels: voxels of that hull's grid.
+        consensus_fill_px: ... and the pixels within this distance (px at 640 px width) of the mask that
+            the hull allows (deeper than the slack) and that differ from the board are added (what a
+            peel took of the object in a colour like the background's; 0: off). The whole step, 40
+            frames x 15 rows: boxes within 2 px 96.8 % -> 98.0 % of the frames (19 -> 12 over), IoU
+            median 0.9887 -> 0.9909, p5 0.9705 -> 0.9721; 34 s per 40 frames at 8 M voxels (one core).
     """
 
     px_per_mm: float = 4.0
@@ -251,6 +266,10 @@ class BoardConfig:
     colour_peel_ratio: float = 0.5
     colour_peel_max_dist: float = 20.0
     colour_peel_alien_max_dist: float = 40.0
+    consensus_misses: int | None = 2
+    consensus_slack_px: float = 1.0
+    consensus_voxels: int = 8_000_000
+    consensus_fill_px: float = 3.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1044,6 +1063,58 @@ def drop_spurs(mask: np.ndarray, proj: np.ndarray, width_px: int = 5) -> np.ndar
     return mask & ~drop[lab_c]
 
 
+def consensus_hull(masks: dict[int, np.ndarray], Ks: dict, cam_from_board: dict, lo: np.ndarray, hi: np.ndarray,
+                   misses: int = 2, slack_px: int = 1, n_voxels: int = 8_000_000) -> HullProjector | None:
+    """What the frames' masks allow together: the visual hull of the masks themselves, to render into
+    each frame (``.mask(K, cam_from_board, width, height)``).
+
+    Each mask is first widened by ``slack_px`` (px); a voxel survives when it falls outside at most
+    ``misses`` of the masks that see it (fewer where fewer frames see it). A bite out of a few masks
+    (object taken for the board) therefore carves nobody, while a strip that one frame took for the
+    object (paper, shadow, table next to it), and that the frames seeing past it leave out, falls
+    outside that frame's silhouette of the hull.
+
+    Args:
+        masks: {im_id: (H, W) bool} the frames' masks (empty ones give no vote).
+        Ks, cam_from_board: {im_id: (3, 3)}, {im_id: (4, 4) mm}.
+        lo, hi: (3,) board-frame corners (mm) of the volume the object lies in.
+        misses: how many masks may leave a voxel out without carving it.
+        slack_px: the masks' widening (px).
+        n_voxels: voxels of the fine grid.
+    Returns:
+        the hull's projector, or None where fewer than ``misses + 3`` masks vote (no consensus).
+    """
+    import cv2
+
+    ids = [im for im in masks if masks[im].any()]
+    if len(ids) < misses + 3:
+        return None
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * slack_px + 1, 2 * slack_px + 1))
+    wide = np.stack([cv2.dilate(masks[im].astype(np.uint8), k) > 0 if slack_px > 0 else masks[im] for im in ids])
+    hull = visual_hull(wide, np.stack([Ks[im] for im in ids]), np.stack([cam_from_board[im] for im in ids]),
+                       lo, hi, n_voxels=n_voxels, max_misses=misses, tolerance=misses / len(ids))
+    return HullProjector(hull)
+
+
+def consensus_cut(mask: np.ndarray, allowed: np.ndarray, different: np.ndarray, slack_px: int,
+                  fill_px: int, keep: np.ndarray | None = None) -> np.ndarray:
+    """``mask`` (H, W) bool cut to ``allowed`` (H, W) bool (:func:`consensus_hull`, widened by
+    ``slack_px``) except where ``keep`` (H, W) bool, and filled, within ``fill_px`` of it, with the
+    ``different`` (H, W) bool pixels that ``allowed`` holds deeper than the slack (0: no fill)."""
+    import cv2
+
+    m = mask & (allowed if keep is None else allowed | keep)
+    if fill_px <= 0 or not m.any():
+        return m
+
+    def disc(r):
+        return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+    core = cv2.erode(allowed.astype(np.uint8), disc(slack_px)) > 0 if slack_px > 0 else allowed
+    near = cv2.dilate(m.astype(np.uint8), disc(fill_px)) > 0
+    return m | (core & different & near)
+
+
 def print_sure_board(refl: np.ndarray, cov: np.ndarray, board_px: np.ndarray, explained: np.ndarray,
                      window: int = 5, min_explained: float = 0.8, min_tone: float = 0.15) -> np.ndarray:
     """The board pixels (H, W) bool on the print's pattern, where the frame reproduces it: ``board_px``
@@ -1550,17 +1621,46 @@ def label_board(
                                           cfg.colour_peel_ratio, cfg.colour_peel_max_dist, alien,
                                           cfg.colour_peel_alien_max_dist),
                        cfg.min_component_px)
-        if cfg.refine == "grabcut" and m.any():
-            from nerfpose.labeling.grabcut import grabcut_refine
-
-            m = grabcut_refine(rgb_im, m, band_px=3.0, iters=3, sure_bg=board_px & ~P)
         if not proj.inside_image(Ks[im], cam_from_board[im], width, height):
             fl.append("object_leaves_image")
         if not extra[im].get("board_fit"):
             fl.append("board_not_seen")
-        if not m.any():
-            fl.append("empty")
         out_masks[im] = m
-        cons[im] = mask_iou(m, P) if P.any() else 0.0
         flags[im] = fl
+    bounds = hull.bounds()
+    if cfg.consensus_misses is not None and bounds is not None:
+        # what one frame took for the object and the frames that see past it leave out goes
+        voting = {im: out_masks[im] for im in _spread(fitted, cfg.max_carve_views)}
+        mg = 4.0 * hull.voxel_mm
+        lo, hi = bounds[0] - mg, np.minimum(bounds[1] + mg, [np.inf, np.inf, 0.0])
+        slack = max(int(round(cfg.consensus_slack_px * px_scale)), 1)
+        fill = int(round(cfg.consensus_fill_px * px_scale))
+        t_c = time.perf_counter()
+        agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels)
+        log.info("consensus of %d masks: %.1f s", len(voting), time.perf_counter() - t_c)
+        k_like = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(3 * px_scale)) + 1,) * 2)
+        for im in im_ids if agreed is not None else []:
+            m = out_masks[im]
+            different = classes[im] == DIFFERENT
+            keep = None
+            if cfg.colour_gate and m.any():
+                # the frame's own evidence stands where it shows the object: differing from the board
+                # in a colour the object shows (object_colour_likeness, about the mask)
+                like = object_colour_likeness(get(im), cv2.dilate(m.astype(np.uint8), k_like) > 0, classes[im],
+                                              deep_px, cfg.colour_gate_bin, cfg.colour_gate_fraction,
+                                              ring_px=cfg.colour_gate_ring_px * px_scale,
+                                              min_ratio=cfg.colour_gate_ratio)
+                keep = different & like
+            q = agreed.mask(Ks[im], cam_from_board[im], width, height)
+            out_masks[im] = _clean(consensus_cut(m, q, different, slack, fill, keep), cfg.min_component_px)
+    for im in im_ids:
+        m = out_masks[im]
+        P = proj.mask(Ks[im], cam_from_board[im], width, height)
+        if cfg.refine == "grabcut" and m.any():
+            from nerfpose.labeling.grabcut import grabcut_refine
+
+            m = out_masks[im] = grabcut_refine(get(im), m, band_px=3.0, iters=3, sure_bg=(classes[im] == BOARD) & ~P)
+        if not m.any():
+            flags[im].append("empty")
+        cons[im] = mask_iou(m, P) if P.any() else 0.0
     return BoardLabels(out_masks, cons, flags, extra, hull)

@@ -816,3 +816,78 @@ def test_off_model_grabcut_does_not_depend_on_what_ran_before():
         cv2.setRNGSeed(s)  # whatever ran before left the RNG in this state (unseeded: seed 3 differs)
         outs.append(refine_off_model(img, mask, cls, 10.0))
     assert all(np.array_equal(outs[0], o) for o in outs)
+
+
+def _sphere_views(n, W, H, K, centre, radius, seed=0):
+    """Cameras (n, 4, 4) on a spiral around a sphere above the board (z < 0) and its exact masks."""
+    rng = np.random.default_rng(seed)
+    Ts, masks = [], []
+    us, vs = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    d = np.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], np.ones_like(us)], -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    for k in range(n):
+        az = 4 * np.pi * k / n + rng.uniform(-0.1, 0.1)
+        el = 0.4 + 0.8 * k / n
+        eye = centre + 300.0 * np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), -np.sin(el)])
+        T = look_at(eye, centre, up=np.array([0, 0, -1.0]))
+        c = T[:3, :3] @ centre + T[:3, 3]
+        along = d @ c
+        Ts.append(T)
+        masks.append((c @ c) - along ** 2 <= radius ** 2)
+    return np.stack(Ts), masks
+
+
+def test_consensus_cuts_what_one_frame_overshoots_and_keeps_the_rest():
+    """A strip one mask takes beyond the object (paper, shadow) lies outside what the other frames allow;
+    a bite out of another mask carves nobody; the true silhouettes stay inside what is allowed."""
+    from nerfpose.labeling.board_method import consensus_hull
+
+    W, H = 160, 120
+    K = np.array([[220.0, 0, 79.5], [0, 220.0, 59.5], [0, 0, 1]])
+    centre, radius = np.array([100.0, 80.0, -40.0]), 40.0
+    T, true = _sphere_views(24, W, H, K, centre, radius)
+    masks = {i: m.copy() for i, m in enumerate(true)}
+    ys, xs = np.nonzero(true[5])
+    strip = np.zeros((H, W), bool)
+    strip[ys.min() - 5:ys.min(), xs.min():xs.max() + 1] = True  # 5 px above the top edge
+    masks[5] |= strip
+    left = np.nonzero(true[9])[1].min()
+    masks[9] = true[9] & (np.arange(W) > left + 6)[None, :]  # frame 9 lost its left 7 columns
+    agreed = consensus_hull(masks, {i: K for i in masks}, {i: T[i] for i in masks},
+                            np.array([40.0, 20.0, -100.0]), np.array([160.0, 140.0, 0.0]),
+                            misses=2, slack_px=1, n_voxels=400_000)
+    allowed = {i: agreed.mask(K, T[i], W, H) for i in masks}
+    assert (strip & allowed[5]).sum() <= 0.15 * strip.sum()  # the strip goes (but its 1 px slack row)
+    for i in masks:
+        # every frame's true silhouette is allowed: the bite in frame 9 carved nobody
+        assert (true[i] & ~allowed[i]).sum() <= 0.002 * true[i].sum(), i
+    assert (true[9] & ~masks[9]).sum() > 50
+    # too few masks vote: no consensus
+    assert consensus_hull({i: masks[i] for i in range(4)}, {i: K for i in masks}, {i: T[i] for i in masks},
+                          np.array([40.0, 20.0, -100.0]), np.array([160.0, 140.0, 0.0]), misses=2) is None
+
+
+def test_consensus_cut_and_fill():
+    """The cut keeps what the others allow; the fill adds back, next to the mask, the pixels that differ
+    from the board where the others allow them past the slack, and nothing else."""
+    from nerfpose.labeling.board_method import consensus_cut
+
+    allowed = np.zeros((40, 40), bool)
+    allowed[10:31, 10:31] = True  # the consensus, 1 px of slack included
+    mask = np.zeros_like(allowed)
+    mask[14:31, 11:30] = True  # lost its top 4 rows (a peel), kept 1 px of slack at the bottom
+    mask[31:35, 15:25] = True  # a strip of shadow below it
+    different = np.zeros_like(allowed)
+    different[11:14, 12:29] = True  # the lost rows differ from the board...
+    different[2:6, 12:29] = True  # ... and so does a far-away patch the others do not allow
+    out = consensus_cut(mask, allowed, different, slack_px=1, fill_px=3)
+    assert not out[31:35].any()  # the strip is cut
+    assert out[11:14, 12:29].all()  # the lost rows are back
+    assert not out[2:10].any()
+    assert not (out & ~allowed).any()
+    no_fill = consensus_cut(mask, allowed, different, slack_px=1, fill_px=0)
+    assert np.array_equal(no_fill, mask & allowed)
+    keep = np.zeros_like(allowed)
+    keep[31:33, 15:25] = True  # where the frame shows the object itself, the others do not cut
+    kept = consensus_cut(mask, allowed, different, slack_px=1, fill_px=0, keep=keep)
+    assert kept[31:33, 15:25].all() and not kept[33:35].any()

@@ -1196,6 +1196,7 @@ def object_colour_likeness(rgb: np.ndarray, sil: np.ndarray, cls: np.ndarray, de
     nb = 256 // int(bin_size) + (256 % int(bin_size) > 0)
     q = (rgb.astype(np.int32) // int(bin_size))
     idx = (q[..., 0] * nb + q[..., 1]) * nb + q[..., 2]
+
     def near(px: np.ndarray) -> np.ndarray:  # per bin, the pixels in it and in its 26 neighbours
         hp = np.pad(np.bincount(idx[px], minlength=nb ** 3).reshape(nb, nb, nb), 1)
         return sum(hp[1 + a:nb + 1 + a, 1 + b:nb + 1 + b, 1 + c:nb + 1 + c]
@@ -1423,7 +1424,7 @@ def label_board(
     """Masks of the object standing on the board in every frame.
 
     Args:
-        images: {im_id: (H, W, 3) uint8 RGB} or a function im_id -> image (read lazily, twice).
+        images: {im_id: (H, W, 3) uint8 RGB} or a function im_id -> image (read lazily, once per pass over the frames).
         im_ids: the frames to label.
         Ks: {im_id: (3, 3)}; cam_from_board: {im_id: (4, 4) mm}.
         spec: the board. width, height: image size (px).
@@ -1559,6 +1560,8 @@ def label_board(
                       looks_shadow[1] <= cfg.tone_gate_fraction]
     log.info("object surface that passes for the lit print %.4f / %.4f, for its shadow %.4f / %.4f (dark / light)",
              *looks_lit, *looks_shadow)
+    own: dict[int, np.ndarray] = {}  # per frame, the mask's pixels the consensus does not cut
+    k_like = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(3 * px_scale)) + 1,) * 2)
     for im in wrap(im_ids, desc="back-projection"):
         P = sil.pop(im)
         rgb_im = get(im)  # read once: the steps below all look at it
@@ -1621,6 +1624,13 @@ def label_board(
                                           cfg.colour_peel_ratio, cfg.colour_peel_max_dist, alien,
                                           cfg.colour_peel_alien_max_dist),
                        cfg.min_component_px)
+        if cfg.consensus_misses is not None and cfg.colour_gate and m.any():
+            # the frame's own evidence, which the consensus below does not cut: differing from the
+            # board in a colour the object shows (object_colour_likeness, about the mask)
+            like = object_colour_likeness(rgb_im, cv2.dilate(m.astype(np.uint8), k_like) > 0, classes[im], deep_px,
+                                          cfg.colour_gate_bin, cfg.colour_gate_fraction,
+                                          ring_px=cfg.colour_gate_ring_px * px_scale, min_ratio=cfg.colour_gate_ratio)
+            own[im] = (classes[im] == DIFFERENT) & like
         if not proj.inside_image(Ks[im], cam_from_board[im], width, height):
             fl.append("object_leaves_image")
         if not extra[im].get("board_fit"):
@@ -1638,21 +1648,10 @@ def label_board(
         t_c = time.perf_counter()
         agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels)
         log.info("consensus of %d masks: %.1f s", len(voting), time.perf_counter() - t_c)
-        k_like = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(3 * px_scale)) + 1,) * 2)
         for im in im_ids if agreed is not None else []:
-            m = out_masks[im]
-            different = classes[im] == DIFFERENT
-            keep = None
-            if cfg.colour_gate and m.any():
-                # the frame's own evidence stands where it shows the object: differing from the board
-                # in a colour the object shows (object_colour_likeness, about the mask)
-                like = object_colour_likeness(get(im), cv2.dilate(m.astype(np.uint8), k_like) > 0, classes[im],
-                                              deep_px, cfg.colour_gate_bin, cfg.colour_gate_fraction,
-                                              ring_px=cfg.colour_gate_ring_px * px_scale,
-                                              min_ratio=cfg.colour_gate_ratio)
-                keep = different & like
             q = agreed.mask(Ks[im], cam_from_board[im], width, height)
-            out_masks[im] = _clean(consensus_cut(m, q, different, slack, fill, keep), cfg.min_component_px)
+            out_masks[im] = _clean(consensus_cut(out_masks[im], q, classes[im] == DIFFERENT, slack, fill,
+                                                 own.pop(im, None)), cfg.min_component_px)
     for im in im_ids:
         m = out_masks[im]
         P = proj.mask(Ks[im], cam_from_board[im], width, height)

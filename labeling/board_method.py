@@ -42,7 +42,11 @@ the windowed shadow test fails next to the object), on the print tones the objec
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
 decides by colour (:func:`refine_off_model`). Last, the masks vote on each other: each is cut to the
 silhouette of the tolerant visual hull of all of them (:func:`consensus_hull`), except where it
-differs from the board. Optionally GrabCut refines the whole outline (``refine="grabcut"``).
+differs from the board. Then what lies over the black print brighter than the lit print can look
+(neither the print nor a shadow on it: :func:`bright_over_print`) in a colour the object shows is its
+surface, and joins the mask with the pixels in the object's colours between them (:func:`bridge_to`):
+a pale body's edge beyond a strip of it that passes for the paper in shadow. Optionally GrabCut
+refines the whole outline (``refine="grabcut"``).
 
 Conventions: world = board frame (OpenCV's, mm; z into the table, so the object is at z < 0);
 ``cam_from_board`` (4, 4) mm; OpenCV pinhole ``K`` (3, 3); images (H, W, 3) uint8 RGB.
@@ -206,6 +210,15 @@ class BoardConfig:
             peel took of the object in a colour like the background's; 0: off). The whole step, 40
             frames x 15 rows: boxes within 2 px 96.8 % -> 98.0 % of the frames (19 -> 12 over), IoU
             median 0.9887 -> 0.9909, p5 0.9705 -> 0.9721; 34 s per 40 frames at 8 M voxels (one core).
+        bright_print_frac: after the consensus, the pixels over the black print (1 px or more from its
+            edges) brighter than the lit print by more than this fraction of the print-paper contrast,
+            that differ from the board in a colour the object shows, are the object's surface (neither
+            the print nor a shadow on it: a shadow darkens), and are added with the pixels in the
+            object's colours that join them to the mask (see :func:`bright_over_print`,
+            :func:`bridge_to`; None: off): a pale body's edge over the print, beyond a strip of it that
+            passes for the paper in shadow (40 frames x 15 rows, on the kept masks: boxes over 2 px
+            12 -> 10, IoU p5 0.9721 -> 0.9734).
+        bright_print_px: ... within this distance (px at 640 px width) of the mask.
     """
 
     px_per_mm: float = 4.0
@@ -270,6 +283,8 @@ class BoardConfig:
     consensus_slack_px: float = 1.0
     consensus_voxels: int = 8_000_000
     consensus_fill_px: float = 3.0
+    bright_print_frac: float | None = 0.33
+    bright_print_px: float = 6.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1115,6 +1130,54 @@ def consensus_cut(mask: np.ndarray, allowed: np.ndarray, different: np.ndarray, 
     return m | (core & different & near)
 
 
+def bright_over_print(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, A: np.ndarray, C: np.ndarray,
+                      frac: float, edge_px: int = 1) -> np.ndarray:
+    """(H, W) bool: the pixels over the black print, ``edge_px`` (px) or more from its edges (the
+    predicted reflectance ``refl`` (H, W) < 0.05 and coverage ``cov`` (H, W) > 0.999 there), whose grey
+    level exceeds the lit print's (the :class:`Photometry` offset ``C`` (H, W, 3)) by more than ``frac``
+    times the print-paper contrast (its gain ``A`` (H, W, 3)). Neither the print nor a shadow on it
+    (a shadow only darkens) looks so: a surface above the board does. ``rgb`` (H, W, 3) uint8."""
+    import cv2
+
+    on = (refl < 0.05) & (cov > 0.999)
+    if edge_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * edge_px + 1, 2 * edge_px + 1))
+        on = cv2.erode(on.astype(np.uint8), k) > 0
+    grey = rgb.astype(np.float32).mean(-1)
+    return on & (grey > C.mean(-1) + float(frac) * A.mean(-1))
+
+
+def bridge_to(mask: np.ndarray, anchors: np.ndarray, path: np.ndarray, reach_px: int) -> np.ndarray:
+    """``mask`` (H, W) bool with the ``anchors`` (H, W) bool within ``reach_px`` (px) of it that the
+    ``path`` (H, W) bool pixels (with the anchors, 8-connected, within that reach) join to it, and the
+    path pixels between them and the mask (those a closing of the mask and the anchors by a disc of
+    that radius covers)."""
+    import cv2
+
+    if reach_px <= 0 or not mask.any() or not anchors.any():
+        return mask
+    ring = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
+    ring = (ring > 0) & (ring <= reach_px)
+    if not (anchors & ring).any():
+        return mask
+    cand = ring & (path | anchors)
+    n, lab = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
+    k1 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    touch = np.zeros(n, bool)
+    touch[np.unique(lab[(cv2.dilate(mask.astype(np.uint8), k1) > 0) & cand])] = True
+    anchored = np.zeros(n, bool)
+    anchored[np.unique(lab[anchors & ring])] = True
+    ok = touch & anchored
+    ok[0] = False
+    if not ok.any():
+        return mask
+    joined = ok[lab]
+    a = anchors & joined
+    kr = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach_px + 1, 2 * reach_px + 1))
+    closed = cv2.morphologyEx((mask | a).astype(np.uint8), cv2.MORPH_CLOSE, kr) > 0
+    return mask | a | (closed & joined)
+
+
 def print_sure_board(refl: np.ndarray, cov: np.ndarray, board_px: np.ndarray, explained: np.ndarray,
                      window: int = 5, min_explained: float = 0.8, min_tone: float = 0.15) -> np.ndarray:
     """The board pixels (H, W) bool on the print's pattern, where the frame reproduces it: ``board_px``
@@ -1561,6 +1624,8 @@ def label_board(
     log.info("object surface that passes for the lit print %.4f / %.4f, for its shadow %.4f / %.4f (dark / light)",
              *looks_lit, *looks_shadow)
     own: dict[int, np.ndarray] = {}  # per frame, the mask's pixels the consensus does not cut
+    bright: dict[int, np.ndarray] = {}  # per frame, the object's surface over the print (bright_over_print)
+    paths: dict[int, np.ndarray] = {}  # ... and the pixels in the object's colours that may join it to the mask
     k_like = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(3 * px_scale)) + 1,) * 2)
     for im in wrap(im_ids, desc="back-projection"):
         P = sil.pop(im)
@@ -1624,13 +1689,22 @@ def label_board(
                                           cfg.colour_peel_ratio, cfg.colour_peel_max_dist, alien,
                                           cfg.colour_peel_alien_max_dist),
                        cfg.min_component_px)
-        if cfg.consensus_misses is not None and cfg.colour_gate and m.any():
+        if (cfg.consensus_misses is not None or cfg.bright_print_frac is not None) and cfg.colour_gate and m.any():
             # the frame's own evidence, which the consensus below does not cut: differing from the
             # board in a colour the object shows (object_colour_likeness, about the mask)
             like = object_colour_likeness(rgb_im, cv2.dilate(m.astype(np.uint8), k_like) > 0, classes[im], deep_px,
                                           cfg.colour_gate_bin, cfg.colour_gate_fraction,
                                           ring_px=cfg.colour_gate_ring_px * px_scale, min_ratio=cfg.colour_gate_ratio)
-            own[im] = (classes[im] == DIFFERENT) & like
+            if cfg.consensus_misses is not None:
+                own[im] = (classes[im] == DIFFERENT) & like
+            if cfg.bright_print_frac is not None and photometry.get(im) is not None:
+                if refl is None:
+                    refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
+                                              cfg.supersample, _tex=tex)
+                A, C = photometry[im].maps(width, height)
+                bright[im] = ((classes[im] == DIFFERENT) & like
+                              & bright_over_print(rgb_im, refl, cov, np.maximum(A, 1.0), C, cfg.bright_print_frac))
+                paths[im] = like
         if not proj.inside_image(Ks[im], cam_from_board[im], width, height):
             fl.append("object_leaves_image")
         if not extra[im].get("board_fit"):
@@ -1652,6 +1726,15 @@ def label_board(
             q = agreed.mask(Ks[im], cam_from_board[im], width, height)
             out_masks[im] = _clean(consensus_cut(out_masks[im], q, classes[im] == DIFFERENT, slack, fill,
                                                  own.pop(im, None)), cfg.min_component_px)
+    if bright:
+        # a pale body's edge over the print, beyond a strip of it that passes for the paper in shadow
+        reach = max(int(round(cfg.bright_print_px * px_scale)), 1)
+        n_added = 0
+        for im in list(bright):
+            m = bridge_to(out_masks[im], bright.pop(im), paths.pop(im), reach)
+            n_added += int(m.sum() - out_masks[im].sum())
+            out_masks[im] = m
+        log.info("bright surface over the print: %d pixels added", n_added)
     for im in im_ids:
         m = out_masks[im]
         P = proj.mask(Ks[im], cam_from_board[im], width, height)

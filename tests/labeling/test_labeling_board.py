@@ -891,3 +891,49 @@ def test_consensus_cut_and_fill():
     keep[31:33, 15:25] = True  # where the frame shows the object itself, the others do not cut
     kept = consensus_cut(mask, allowed, different, slack_px=1, fill_px=0, keep=keep)
     assert kept[31:33, 15:25].all() and not kept[33:35].any()
+
+
+def test_bright_over_print_is_neither_the_print_nor_its_shadow():
+    """Over the black print (away from its edges), only what is brighter than the lit print by more
+    than the fraction of the contrast counts; paper, darker pixels and the print's edge do not."""
+    from nerfpose.labeling.board_method import bright_over_print
+
+    H, W = 30, 40
+    refl = np.ones((H, W), np.float32)
+    refl[5:25, 5:35] = 0.0  # a black square
+    cov = np.ones_like(refl)
+    cov[:, 38:] = 0.5  # off the sheet
+    A = np.full((H, W, 3), 150.0, np.float32)  # paper at 190 ...
+    C = np.full((H, W, 3), 40.0, np.float32)  # ... print at 40
+    rgb = np.where(refl[..., None] > 0.5, 190, 40).astype(np.uint8).repeat(3, axis=-1)
+    rgb[10:14, 10:20] = 120  # a pale surface over the print: 120 > 40 + 0.33 * 150
+    rgb[16:20, 10:20] = 70  # a mid grey over it: not bright enough
+    rgb[5, 20:25] = 160  # bright, but on the print's edge row
+    rgb[2, 10:20] = 120  # on the paper (darker than the paper: a shadow, or anything)
+    out = bright_over_print(rgb, refl, cov, A, C, 0.33)
+    assert out[10:14, 10:20].all()
+    assert out.sum() == 40
+    assert bright_over_print(rgb, refl, cov, A, C, 0.33, edge_px=0)[5, 20:25].all()
+    assert not bright_over_print(rgb, refl, cov, A, C, 0.6).any()  # 120 < 40 + 0.6 * 150
+
+
+def test_bridge_to_adds_anchors_joined_to_the_mask_and_the_path_between():
+    """An anchor that the path joins to the mask comes in with the path between; an anchor the path
+    does not reach, one beyond the reach, and a path that leads to no anchor stay out."""
+    from nerfpose.labeling.board_method import bridge_to
+
+    mask = np.zeros((50, 60), bool)
+    mask[10:20, 10:50] = True
+    path = np.zeros_like(mask)
+    anchors = np.zeros_like(mask)
+    path[20:24, 12:20] = True  # 4 rows that pass for the board below the mask ...
+    anchors[24:26, 12:20] = True  # ... and the object's bright edge beyond them
+    anchors[24:26, 30:36] = True  # a bright patch with no path to the mask
+    path[20:25, 40:46] = True  # a path that leads to no anchor (shadowed paper)
+    anchors[30:32, 12:20] = True  # beyond the reach
+    out = bridge_to(mask, anchors, path, 6)
+    assert out[20:26, 12:20].all()
+    assert not out[24:26, 30:36].any() and not out[20:25, 40:46].any() and not out[30:32].any()
+    assert np.array_equal(out & ~mask, np.pad(np.ones((6, 8), bool), ((20, 24), (12, 40))))
+    assert np.array_equal(bridge_to(mask, anchors, path, 0), mask)
+    assert np.array_equal(bridge_to(mask, np.zeros_like(mask), path, 6), mask)

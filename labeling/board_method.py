@@ -1702,9 +1702,10 @@ def label_board(
                     refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
                                               cfg.supersample, _tex=tex)
                 A, C = photometry[im].maps(width, height)
-                bright[im] = ((classes[im] == DIFFERENT) & like
-                              & bright_over_print(rgb_im, refl, cov, np.maximum(A, 1.0), C, cfg.bright_print_frac))
-                paths[im] = like
+                anchors = ((classes[im] == DIFFERENT) & like
+                           & bright_over_print(rgb_im, refl, cov, np.maximum(A, 1.0), C, cfg.bright_print_frac))
+                if anchors.any():  # a frame with none holds nothing until the end
+                    bright[im], paths[im] = anchors, like
         if not proj.inside_image(Ks[im], cam_from_board[im], width, height):
             fl.append("object_leaves_image")
         if not extra[im].get("board_fit"):

@@ -2,7 +2,9 @@
 predict -> align -> eval, then a table graded against the exact ground truth.
 
 ``nerfpose demo`` needs nothing but the install. ``--fast`` uses smaller settings (fewer frames, fewer
-steps, a short training) for the README's quick start; every stage still runs for real. The demo writes
+steps, a short training) for the README's quick start; every stage still runs for real. The training
+runs a fixed number of steps, not minutes, so a demo gives the same figures on a busy machine as on an
+idle one (a time budget trains less when the cores are shared). The demo writes
 ``OUT/demo_report.json`` with ``bop19_average_recall``, ``add_0.1d`` (fraction), ``nerf_mask_iou``,
 ``solver_ms_median``, ``wall_s`` and per-stage figures graded against the synthetic ground truth
 (camera pose error of the capture, mask IoU of the labels, NeRF IoU of the reconstruction).
@@ -33,12 +35,13 @@ class DemoSettings:
     test_frames: int
     reconstruct_iters: int
     reconstruct_max_size: int
-    train_minutes: float
+    train_steps: int
+    """Regressor steps (batch 16): about 2.7 s each on one CPU core, a few ms on a GPU."""
     occluders: int = 1
 
 
-FULL = DemoSettings(frames=100, test_frames=30, reconstruct_iters=1500, reconstruct_max_size=320, train_minutes=15.0)
-FAST = DemoSettings(frames=24, test_frames=8, reconstruct_iters=300, reconstruct_max_size=160, train_minutes=2.0)
+FULL = DemoSettings(frames=100, test_frames=30, reconstruct_iters=1500, reconstruct_max_size=320, train_steps=330)
+FAST = DemoSettings(frames=24, test_frames=8, reconstruct_iters=300, reconstruct_max_size=160, train_steps=60)
 
 
 def pipeline_config(out: Path, synth_root: Path, s: DemoSettings) -> dict:
@@ -51,7 +54,7 @@ def pipeline_config(out: Path, synth_root: Path, s: DemoSettings) -> dict:
         "capture": {},
         "label": {},
         "reconstruct": {"iters": s.reconstruct_iters, "max_size": s.reconstruct_max_size},
-        "train": {"time_budget": s.train_minutes},
+        "train": {"steps": s.train_steps},
         "predict": {"detections": "gt"},
         "eval": {"errors": ["vsd", "mssd", "mspd", "add"]},
     }
@@ -198,7 +201,7 @@ def print_table(d: dict) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("nerfpose_demo"), help="output folder (default ./nerfpose_demo)")
-    p.add_argument("--fast", action="store_true", help="small settings (about 5 minutes on 2 CPU cores)")
+    p.add_argument("--fast", action="store_true", help="small settings (about 9 minutes on 2 CPU cores)")
     p.add_argument("--object", default="blob", help="built-in object (blob, box, cylinder, dark, thin) or mesh file")
     p.add_argument("--seed", type=int, default=0)
 

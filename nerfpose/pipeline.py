@@ -20,7 +20,7 @@ Config (YAML, ``yaml.safe_load``)::
     capture: {poses: board}         # each section: extra options of that stage's command
     label: {method: board}
     reconstruct: {iters: 2000}
-    train: {minutes: 10}
+    train: {time_budget: 10}       # minutes (or steps: 2000, epochs: 100)
     predict: {solver: nerf-pnp}
     eval: {errors: [mssd, mspd]}
 

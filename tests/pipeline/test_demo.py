@@ -25,5 +25,8 @@ def test_demo_fast(tmp_path):
     assert st["capture"]["rot_err_deg_median"] < 0.1 and st["capture"]["centre_err_mm_median"] < 1.0
     assert st["label"]["mask_iou_median"] > 0.85
     assert d["nerf_mask_iou"] > 0.85
-    assert d["bop19_average_recall"] > 0.0
+    # a fixed number of training steps (not minutes): the same figure on a loaded machine as on an idle
+    # one (0.0875 on the CPU here; 2 minutes of training under load once gave 0.0)
+    assert d["bop19_average_recall"] > 0.02
+    assert st["train"]["steps"] == 60
     assert "BOP19 AR" in r.stdout

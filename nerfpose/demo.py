@@ -36,7 +36,7 @@ class DemoSettings:
     reconstruct_iters: int
     reconstruct_max_size: int
     train_steps: int
-    """Regressor steps (batch 16): about 2.7 s each on one CPU core, a few ms on a GPU."""
+    """Regressor steps (batch 16; about 2.7 s each on one CPU core, measured here)."""
     occluders: int = 1
 
 

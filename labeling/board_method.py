@@ -203,6 +203,10 @@ class BoardConfig:
             With ``colour_gate``, the pixels that differ from the board in a colour the object shows
             (:func:`object_colour_likeness` about the mask) stay: the frame's own evidence (an edge of
             the object that a few other frames lose over the print).
+        consensus_own_px: ... that frame's own evidence stays only within this distance (px at 640 px
+            width) of what the consensus allows (None: anywhere): paper in the object's penumbra can
+            be as grey as its shaded side, and the silhouette of the others tells them apart (40 frames
+            x 15 rows: boxes over 2 px 10 -> 7 of 600; IoU median 0.9909, p5 0.9734 -> 0.9731).
         consensus_slack_px: the masks are widened by this much (px at 640 px width) before they vote.
         consensus_voxels: voxels of that hull's grid.
         consensus_fill_px: ... and the pixels within this distance (px at 640 px width) of the mask that
@@ -280,6 +284,7 @@ class BoardConfig:
     colour_peel_max_dist: float = 20.0
     colour_peel_alien_max_dist: float = 40.0
     consensus_misses: int | None = 2
+    consensus_own_px: float | None = 1.0
     consensus_slack_px: float = 1.0
     consensus_voxels: int = 8_000_000
     consensus_fill_px: float = 3.0
@@ -1112,18 +1117,21 @@ def consensus_hull(masks: dict[int, np.ndarray], Ks: dict, cam_from_board: dict,
 
 
 def consensus_cut(mask: np.ndarray, allowed: np.ndarray, different: np.ndarray, slack_px: int,
-                  fill_px: int, keep: np.ndarray | None = None) -> np.ndarray:
+                  fill_px: int, keep: np.ndarray | None = None, keep_px: int | None = None) -> np.ndarray:
     """``mask`` (H, W) bool cut to ``allowed`` (H, W) bool (:func:`consensus_hull`, widened by
-    ``slack_px``) except where ``keep`` (H, W) bool, and filled, within ``fill_px`` of it, with the
-    ``different`` (H, W) bool pixels that ``allowed`` holds deeper than the slack (0: no fill)."""
+    ``slack_px``) except where ``keep`` (H, W) bool within ``keep_px`` (px; None: anywhere) of
+    ``allowed``, and filled, within ``fill_px`` of it, with the ``different`` (H, W) bool pixels that
+    ``allowed`` holds deeper than the slack (0: no fill)."""
     import cv2
-
-    m = mask & (allowed if keep is None else allowed | keep)
-    if fill_px <= 0 or not m.any():
-        return m
 
     def disc(r):
         return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+    if keep is not None and keep_px is not None:
+        keep = keep & (cv2.dilate(allowed.astype(np.uint8), disc(keep_px)) > 0 if keep_px > 0 else allowed)
+    m = mask & (allowed if keep is None else allowed | keep)
+    if fill_px <= 0 or not m.any():
+        return m
 
     core = cv2.erode(allowed.astype(np.uint8), disc(slack_px)) > 0 if slack_px > 0 else allowed
     near = cv2.dilate(m.astype(np.uint8), disc(fill_px)) > 0
@@ -1720,13 +1728,14 @@ def label_board(
         lo, hi = bounds[0] - mg, np.minimum(bounds[1] + mg, [np.inf, np.inf, 0.0])
         slack = max(int(round(cfg.consensus_slack_px * px_scale)), 1)
         fill = int(round(cfg.consensus_fill_px * px_scale))
+        own_px = None if cfg.consensus_own_px is None else int(round(cfg.consensus_own_px * px_scale))
         t_c = time.perf_counter()
         agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels)
         log.info("consensus of %d masks: %.1f s", len(voting), time.perf_counter() - t_c)
         for im in im_ids if agreed is not None else []:
             q = agreed.mask(Ks[im], cam_from_board[im], width, height)
             out_masks[im] = _clean(consensus_cut(out_masks[im], q, classes[im] == DIFFERENT, slack, fill,
-                                                 own.pop(im, None)), cfg.min_component_px)
+                                                 own.pop(im, None), own_px), cfg.min_component_px)
     if bright:
         # a pale body's edge over the print, beyond a strip of it that passes for the paper in shadow
         reach = max(int(round(cfg.bright_print_px * px_scale)), 1)

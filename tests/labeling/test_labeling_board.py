@@ -891,6 +891,10 @@ def test_consensus_cut_and_fill():
     keep[31:33, 15:25] = True  # where the frame shows the object itself, the others do not cut
     kept = consensus_cut(mask, allowed, different, slack_px=1, fill_px=0, keep=keep)
     assert kept[31:33, 15:25].all() and not kept[33:35].any()
+    # ... but only near what the others allow: 1 px out stays, 2 px out goes
+    near = consensus_cut(mask, allowed, different, slack_px=1, fill_px=0, keep=keep, keep_px=1)
+    assert near[31, 15:25].all() and not near[32:35].any()
+    assert np.array_equal(consensus_cut(mask, allowed, different, 1, 0, keep=keep, keep_px=0), mask & allowed)
 
 
 def test_bright_over_print_is_neither_the_print_nor_its_shadow():

@@ -24,6 +24,11 @@ Config (YAML, ``yaml.safe_load``)::
     predict: {solver: nerf-pnp}
     eval: {errors: [mssd, mspd]}
 
+A section's keys are its command's options (``max_size`` is ``--max-size``; ``true`` gives the bare
+flag, a list is joined with commas); they are checked when the file is read, with the command line
+each stage will run (an unknown option, one the pipeline sets itself, a value the command refuses:
+exit 2, naming the file, line and ``STAGE/KEY``), so a misspelt option fails before the capture runs.
+
 Without ``test_root`` the pipeline stops after ``train``. With a ``test_root`` that also holds GT poses of
 the training frames (``test_root/train/000001/scene_gt.json``, as ``nerfpose synth`` writes), an
 ``align`` stage computes the canonical -> GT-model offset and ``eval`` grades through it.
@@ -84,7 +89,8 @@ def load_config(path: str | os.PathLike) -> PipelineConfig:
     """Read and validate a pipeline YAML file."""
     path = Path(path)
     try:
-        d = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        d = yaml.safe_load(text)
     except FileNotFoundError:
         raise InputError("config file not found", file=path) from None
     except yaml.YAMLError as e:
@@ -94,10 +100,11 @@ def load_config(path: str | os.PathLike) -> PipelineConfig:
     if not isinstance(d, dict):
         raise InputError("config must be a mapping", file=path)
     base = path.resolve().parent
+    lines = _key_lines(text)
     unknown = sorted(set(d) - {"out", "objects", *STAGES})
     if unknown:
         raise InputError(f"unknown key(s) {unknown}; known: out, objects, {', '.join(STAGES)}", file=path,
-                         field=unknown[0])
+                         line=lines.get((str(unknown[0]),)), field=unknown[0])
     if "objects" not in d or not isinstance(d["objects"], list) or not d["objects"]:
         raise InputError("needs a non-empty list 'objects'", file=path, field="objects")
 
@@ -131,7 +138,63 @@ def load_config(path: str | os.PathLike) -> PipelineConfig:
         if not isinstance(v, dict):
             raise InputError("expected a mapping of options", file=path, field=s)
         sections[s] = v
-    return PipelineConfig(out=p(d.get("out", "runs"), "out"), objects=tuple(objs), sections=sections, path=path)
+    cfg = PipelineConfig(out=p(d.get("out", "runs"), "out"), objects=tuple(objs), sections=sections, path=path)
+    check_sections(cfg, lines)
+    return cfg
+
+
+def _key_lines(text: str) -> dict[tuple[str, ...], int]:
+    """1-based line of each top-level key and of each key of a top-level mapping: {("label", "method"): 12}."""
+    lines: dict[tuple[str, ...], int] = {}
+    root = yaml.compose(text, Loader=yaml.SafeLoader)
+    if isinstance(root, yaml.MappingNode):
+        for k, v in root.value:
+            lines[(str(k.value),)] = k.start_mark.line + 1
+            if isinstance(v, yaml.MappingNode):
+                for kk, _ in v.value:
+                    lines[(str(k.value), str(kk.value))] = kk.start_mark.line + 1
+    return lines
+
+
+class _ArgvError(Exception):
+    pass
+
+
+class _CheckParser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse would print and exit
+        raise _ArgvError(message)
+
+
+def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None = None) -> None:
+    """Every stage's options, before any stage runs: each key of a section must be an option of that
+    stage's command that the pipeline does not set itself, and the command line the pipeline will run
+    must parse (types, choices). Raises :class:`InputError` naming the file, line and ``STAGE/KEY``."""
+    import importlib
+
+    from nerfpose.cli import VERBS
+
+    lines = lines or {}
+    for obj in cfg.objects:
+        for st in build_stages(cfg, obj):
+            sec = cfg.sections.get(st.name) or {}
+            parser = _CheckParser(prog=f"nerfpose {st.argv[0]}", add_help=False)
+            importlib.import_module(VERBS[st.argv[0]][0]).add_arguments(parser)
+            known = {o for a in parser._actions for o in a.option_strings}
+            base = st.argv[: len(st.argv) - len(_opts(sec))]
+            own = {a for a in base if a.startswith("--")} | ({st.resume_flag} if st.resume_flag else set())
+            for k in sec:
+                flag = "--" + str(k).replace("_", "-")
+                where = {"file": cfg.path, "line": lines.get((st.name, str(k))), "field": f"{st.name}/{k}"}
+                if flag in own:
+                    raise InputError(f"{flag} is set by the pipeline itself", **where)
+                if flag not in known:
+                    raise InputError(f"'nerfpose {st.argv[0]}' has no option {flag}", **where,
+                                     hint="its options: " + ", ".join(sorted(known - own)))
+            try:
+                parser.parse_args(st.argv[1:])
+            except _ArgvError as e:
+                raise InputError(f"'nerfpose {st.argv[0]}' would refuse its options: {e}", file=cfg.path,
+                                 line=lines.get((st.name,)), field=st.name) from None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -268,7 +331,7 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
             stages.append(Stage(
                 "align", [scene / "scene_gt.json", gt_train], [root / "align.json"],
                 ["align", "--pseudo-gt", str(scene / "scene_gt.json"), "--gt", str(gt_train), "--obj-id",
-                 str(obj.obj_id), "--out", str(root / "align.json")],
+                 str(obj.obj_id), "--out", str(root / "align.json")] + _opts(sec["align"]),
                 figures=lambda: _align_figures(root / "align.json")))
             ev_argv += ["--align", str(root / "align.json")]
             ev_inputs.append(root / "align.json")

@@ -137,3 +137,37 @@ def test_example_configs_load(name):
     for obj in cfg.objects:
         stages = build_stages(cfg, obj)
         assert [s.name for s in stages][:4] == ["capture", "label", "reconstruct", "train"]
+
+
+@pytest.mark.parametrize(("extra", "field", "line", "words"), [
+    ("label: {metod: board}\n", "label/metod", 9, "has no option --metod"),
+    ("label:\n  method: board\n  obj_id: 2\n", "label/obj_id", 11, "set by the pipeline"),
+    ("reconstruct_: 1\n", "reconstruct_", 9, "unknown key"),
+    ("train: {steps: many}\n", "train", 9, "invalid int value: 'many'"),
+])
+def test_stage_options_are_checked_before_anything_runs(tmp_path, capsys, extra, field, line, words):
+    """A misspelt option, one the pipeline sets itself, or a value its command would refuse fails at
+    load, naming the file, line and STAGE/KEY, not hours later when that stage starts."""
+    p = _config(tmp_path, extra)
+    with pytest.raises(InputError) as e:
+        load_config(p)
+    assert (e.value.field, e.value.line) == (field, line)
+    assert words in str(e.value)
+    assert main(["pipeline", str(p)]) == 2
+    assert "p.yaml" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_align_section_reaches_the_align_command(tmp_path):
+    cfgp = _config(tmp_path, "align: {scale: rigid}\n")
+    gt = tmp_path / "gt" / "train" / "000001"
+    gt.mkdir(parents=True)
+    (gt / "scene_gt.json").write_text("{}")
+    cfgp.write_text(cfgp.read_text().replace("    camera: camera.json\n", "    camera: camera.json\n    test_root: gt\n"))
+    cfg = load_config(cfgp)
+    align = next(s for s in build_stages(cfg, cfg.objects[0]) if s.name == "align")
+    assert align.argv[-2:] == ["--scale", "rigid"]
+    cfgp.write_text(cfgp.read_text().replace("scale: rigid", "scale: bogus"))
+    with pytest.raises(InputError, match="invalid choice: 'bogus'") as e:
+        load_config(cfgp)
+    assert e.value.field == "align"

@@ -174,8 +174,10 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
     from nerfpose.cli import VERBS
 
     lines = lines or {}
+    used: set[str] = set()
     for obj in cfg.objects:
         for st in build_stages(cfg, obj):
+            used.add(st.name)
             sec = cfg.sections.get(st.name) or {}
             parser = _CheckParser(prog=f"nerfpose {st.argv[0]}", add_help=False)
             importlib.import_module(VERBS[st.argv[0]][0]).add_arguments(parser)
@@ -195,6 +197,10 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
             except _ArgvError as e:
                 raise InputError(f"'nerfpose {st.argv[0]}' would refuse its options: {e}", file=cfg.path,
                                  line=lines.get((st.name,)), field=st.name) from None
+    for name in STAGES:
+        if cfg.sections.get(name) and name not in used:
+            log.warning("%s:%s: section '%s' is not used: no object runs that stage (predict and eval need "
+                        "test_root, align also its train/000001/scene_gt.json)", cfg.path, lines.get((name,), "?"), name)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -171,3 +171,9 @@ def test_align_section_reaches_the_align_command(tmp_path):
     with pytest.raises(InputError, match="invalid choice: 'bogus'") as e:
         load_config(cfgp)
     assert e.value.field == "align"
+
+
+def test_a_section_no_stage_uses_is_reported(tmp_path, caplog):
+    with caplog.at_level("WARNING", logger="nerfpose.pipeline"):
+        load_config(_config(tmp_path, "eval: {errors: [mssd]}\n"))
+    assert "section 'eval' is not used" in caplog.text and "p.yaml:9" in caplog.text

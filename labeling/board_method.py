@@ -1728,7 +1728,8 @@ def label_board(
         lo, hi = bounds[0] - mg, np.minimum(bounds[1] + mg, [np.inf, np.inf, 0.0])
         slack = max(int(round(cfg.consensus_slack_px * px_scale)), 1)
         fill = int(round(cfg.consensus_fill_px * px_scale))
-        own_px = None if cfg.consensus_own_px is None else int(round(cfg.consensus_own_px * px_scale))
+        own_px = (None if cfg.consensus_own_px is None else 0 if cfg.consensus_own_px <= 0
+                  else max(int(round(cfg.consensus_own_px * px_scale)), 1))  # a pixel at least, as the slack
         t_c = time.perf_counter()
         agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels)
         log.info("consensus of %d masks: %.1f s", len(voting), time.perf_counter() - t_c)

@@ -51,6 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def verb_parser(verb: str, parser_class: type[argparse.ArgumentParser] = argparse.ArgumentParser
+                ) -> argparse.ArgumentParser:
+    """The argument parser of ``nerfpose VERB`` (imports that verb's module)."""
+    module = importlib.import_module(VERBS[verb][0])
+    parser = parser_class(prog=f"nerfpose {verb}", description=(module.__doc__ or "").strip().split("\n\n")[0])
+    module.add_arguments(parser)
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     top = build_parser()
@@ -70,8 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     module = importlib.import_module(VERBS[verb][0])
-    parser = argparse.ArgumentParser(prog=f"nerfpose {verb}", description=(module.__doc__ or "").strip().split("\n\n")[0])
-    module.add_arguments(parser)
+    parser = verb_parser(verb)
     try:
         args = parser.parse_args(rest)
     except SystemExit as e:  # argparse: 0 for --help, 2 for usage errors

@@ -169,9 +169,7 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
     """Every stage's options, before any stage runs: each key of a section must be an option of that
     stage's command that the pipeline does not set itself, and the command line the pipeline will run
     must parse (types, choices). Raises :class:`InputError` naming the file, line and ``STAGE/KEY``."""
-    import importlib
-
-    from nerfpose.cli import VERBS
+    from nerfpose.cli import verb_parser
 
     lines = lines or {}
     used: set[str] = set()
@@ -179,9 +177,8 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
         for st in build_stages(cfg, obj):
             used.add(st.name)
             sec = cfg.sections.get(st.name) or {}
-            parser = _CheckParser(prog=f"nerfpose {st.argv[0]}", add_help=False)
-            importlib.import_module(VERBS[st.argv[0]][0]).add_arguments(parser)
-            known = {o for a in parser._actions for o in a.option_strings}
+            parser = verb_parser(st.argv[0], _CheckParser)
+            known = {o for a in parser._actions for o in a.option_strings} - {"-h", "--help"}
             base = st.argv[: len(st.argv) - len(_opts(sec))]
             own = {a for a in base if a.startswith("--")} | ({st.resume_flag} if st.resume_flag else set())
             for k in sec:

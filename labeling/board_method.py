@@ -197,6 +197,9 @@ class BoardConfig:
         colour_peel_alien_max_dist: with ``colour_gate``, an outline pixel in a colour the object does
             not show goes when its distance to the background's nearest colour is below this, whatever
             the mask holds inside it (a strip of textured table 3-5 px thick).
+        colour_peel_hue_weight: the peel's colour distance counts the difference in hue (less its
+            channel mean) this many times on top of the plain one: the navy end of the box's apex is
+            within 20 grey levels of the black print in shadow, but not of its hue (0: the plain one).
         consensus_misses: last, each mask is cut to what the frames' masks allow together (see
             :func:`consensus_hull`: their visual hull, where a voxel may fall outside this many
             of them; None: off): the strips of paper, shadow or table one frame took for the object.
@@ -283,6 +286,7 @@ class BoardConfig:
     colour_peel_ratio: float = 0.5
     colour_peel_max_dist: float = 20.0
     colour_peel_alien_max_dist: float = 40.0
+    colour_peel_hue_weight: float = 0.5
     consensus_misses: int | None = 2
     consensus_own_px: float | None = 1.0
     consensus_slack_px: float = 1.0
@@ -1362,7 +1366,7 @@ def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: n
 def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radius_px: float = 4.0,
                        inner_px: float = 6.0, gap_px: int = 2, ratio: float = 0.5,
                        max_dist: float = 20.0, alien: np.ndarray | None = None,
-                       alien_max_dist: float = 40.0) -> np.ndarray:
+                       alien_max_dist: float = 40.0, hue_weight: float = 0.5) -> np.ndarray:
     """``mask`` (H, W) bool less the outline layers (up to ``layers``) whose colour is the background's
     next to them, not the object's.
 
@@ -1378,8 +1382,14 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
     ``inner_px`` stays (a thin part, a corner's tip: no colour to compare with). The nearest colour,
     not a mean, so that a textured object or background is its own reference. What it cannot tell
     apart: an object's dark outline over the black print (the box's apex: s0 f29 top edge 1 -> 3 px,
-    s2 f32 2 -> 4 px), and a strip thicker than the reference gap whose own deep pixels are its
-    reference (cylinder s1 f29: 5 px of paper above the rim, left).
+    s2 f32 2 -> 4 px, by the plain distance; see ``hue_weight``), and a strip thicker than the reference
+    gap whose own deep pixels are its reference (cylinder s1 f29: 5 px of paper above the rim, left).
+    ``hue_weight`` adds that many times the sum of absolute differences of the two colours less their
+    channel means (their hue): a dark coloured surface (navy, 20 grey levels from the black print in
+    shadow in sum) is then told from the neutral print and its shadow, which were the reference of the
+    box's apex above; a shadow strip and its reference (both neutral) differ by noise in hue. (The
+    alien test below keeps the plain distance: a textured table's grain varies in hue with its
+    brightness.)
     With ``alien`` (H, W) bool, the pixels in a colour the object does not show
     (:func:`object_colour_likeness`), an outline pixel there also goes when ``d_out <
     alien_max_dist``, whatever the mask holds inside it: a strip of textured table 3-5 px thick
@@ -1417,20 +1427,27 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
         c = img[py, px]
         d_in = np.full(len(py), np.iinfo(np.int16).max, np.int32)
         d_out = d_in.copy()
+        d_alien = d_in.copy()  # the plain distance to the background, for the alien test
         for dy, dx in offs:
             yy, xx = py + dy, px + dx
             ok = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
             yy, xx = np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)
-            d = np.abs(img[yy, xx] - c).sum(1, dtype=np.int32)
+            diff = img[yy, xx] - c
+            d0 = d = np.abs(diff).sum(1, dtype=np.int32)
+            if hue_weight > 0:  # |3 diff - its channel sum| / 3: the hue's part of the difference
+                dh = np.abs(3 * diff - diff.sum(1, keepdims=True)).sum(1, dtype=np.int32)
+                d = d0 + (float(hue_weight) / 3.0 * dh).astype(np.int32)
             r2 = dy * dy + dx * dx
             if r2 <= Ri * Ri:
                 d_in = np.where(ok & inner[yy, xx], np.minimum(d_in, d), d_in)
             if r2 <= R * R:
                 d_out = np.where(ok & outer[yy, xx], np.minimum(d_out, d), d_out)
+                if al is not None:
+                    d_alien = np.where(ok & outer[yy, xx], np.minimum(d_alien, d0), d_alien)
         has_in = d_in < np.iinfo(np.int16).max
         drop = has_in & (d_out < ratio * d_in) & (d_out < max_dist)
         if al is not None:
-            drop |= al[py, px] & (d_out < alien_max_dist)
+            drop |= al[py, px] & (d_alien < alien_max_dist)
         if not drop.any():
             break
         m[py[drop], px[drop]] = False
@@ -1695,7 +1712,7 @@ def label_board(
             m = _clean(peel_colour_strips(rgb_im, m, cfg.colour_peel_layers, cfg.colour_peel_radius_px * px_scale,
                                           cfg.colour_peel_inner_px * px_scale, max(int(round(2 * px_scale)), 1),
                                           cfg.colour_peel_ratio, cfg.colour_peel_max_dist, alien,
-                                          cfg.colour_peel_alien_max_dist),
+                                          cfg.colour_peel_alien_max_dist, cfg.colour_peel_hue_weight),
                        cfg.min_component_px)
         if (cfg.consensus_misses is not None or cfg.bright_print_frac is not None) and cfg.colour_gate and m.any():
             # the frame's own evidence, which the consensus below does not cut: differing from the

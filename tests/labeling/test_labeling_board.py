@@ -941,3 +941,40 @@ def test_bridge_to_adds_anchors_joined_to_the_mask_and_the_path_between():
     assert np.array_equal(out & ~mask, np.pad(np.ones((6, 8), bool), ((20, 24), (12, 40))))
     assert np.array_equal(bridge_to(mask, anchors, path, 0), mask)
     assert np.array_equal(bridge_to(mask, np.zeros_like(mask), path, 6), mask)
+
+
+def test_colour_peel_tells_a_navy_tip_from_the_print_in_shadow_by_hue():
+    """The navy end of an apex over the black print in shadow is within 20 grey levels of it (sum over
+    the channels) but not of its hue: the plain distance peels it as a background strip, the one that
+    counts the hue keeps it; the shadow strip and the table sliver of the first test still go."""
+    from nerfpose.labeling.board_method import BoardConfig, peel_colour_strips
+
+    rng = np.random.default_rng(0)
+    shape = (80, 100)
+    img = np.zeros(shape + (3,), np.uint8)
+    img[:] = (30, 33, 29)  # the black print in the object's shadow
+    rows = np.arange(shape[0])[:, None]
+    cols = np.arange(shape[1])[None, :]
+    body = _box(shape, 30, 70, 20, 80)
+    apex = (rows >= 24) & (rows < 30) & (np.abs(cols - 50) <= rows - 24)
+    img[body | apex] = (28, 136, 70)
+    navy = apex & (rows < 27)  # its last 3 rows, none 2 px inside the outline
+    img[navy] = (26, 32, 41)
+    img = np.clip(img.astype(np.int16) + rng.integers(-1, 2, img.shape), 0, 255).astype(np.uint8)
+    mask = body | apex
+    assert peel_colour_strips(img, mask, layers=5, hue_weight=0.0)[navy].mean() < 0.5
+    kept = peel_colour_strips(img, mask, layers=5, hue_weight=BoardConfig().colour_peel_hue_weight)
+    assert kept[mask].all()
+    # a neutral strip is peeled as before: the first test's scene with the hue counted
+    rng = np.random.default_rng(0)
+    img2 = np.zeros((90, 120, 3), np.uint8)
+    img2[:45] = (150, 100, 60)
+    img2[45:] = (200, 200, 200)
+    img2[62:70] = (90, 90, 90)
+    obj = _box((90, 120), 30, 62, 30, 90)
+    tex = rng.integers(0, 2, (90, 120)).astype(bool)
+    img2[obj] = np.where(tex[obj, None], (30, 60, 200), (40, 160, 60)).astype(np.uint8)
+    img2 = np.clip(img2.astype(np.int16) + rng.integers(-3, 4, img2.shape), 0, 255).astype(np.uint8)
+    strip, sliver = _box((90, 120), 62, 65, 32, 88), _box((90, 120), 28, 30, 32, 48)
+    out = peel_colour_strips(img2, obj | strip | sliver, layers=5, hue_weight=BoardConfig().colour_peel_hue_weight)
+    assert out[obj].all() and not out[strip].any() and not out[sliver].any()

@@ -946,7 +946,8 @@ def test_bridge_to_adds_anchors_joined_to_the_mask_and_the_path_between():
 def test_colour_peel_tells_a_navy_tip_from_the_print_in_shadow_by_hue():
     """The navy end of an apex over the black print in shadow is within 20 grey levels of it (sum over
     the channels) but not of its hue: the plain distance peels it as a background strip, the one that
-    counts the hue keeps it; the shadow strip and the table sliver of the first test still go."""
+    counts the hue keeps it. (The neutral strips still go with the hue counted:
+    test_colour_peel_removes_background_strips_and_keeps_the_object runs with the default weight.)"""
     from nerfpose.labeling.board_method import BoardConfig, peel_colour_strips
 
     rng = np.random.default_rng(0)
@@ -965,16 +966,3 @@ def test_colour_peel_tells_a_navy_tip_from_the_print_in_shadow_by_hue():
     assert peel_colour_strips(img, mask, layers=5, hue_weight=0.0)[navy].mean() < 0.5
     kept = peel_colour_strips(img, mask, layers=5, hue_weight=BoardConfig().colour_peel_hue_weight)
     assert kept[mask].all()
-    # a neutral strip is peeled as before: the first test's scene with the hue counted
-    rng = np.random.default_rng(0)
-    img2 = np.zeros((90, 120, 3), np.uint8)
-    img2[:45] = (150, 100, 60)
-    img2[45:] = (200, 200, 200)
-    img2[62:70] = (90, 90, 90)
-    obj = _box((90, 120), 30, 62, 30, 90)
-    tex = rng.integers(0, 2, (90, 120)).astype(bool)
-    img2[obj] = np.where(tex[obj, None], (30, 60, 200), (40, 160, 60)).astype(np.uint8)
-    img2 = np.clip(img2.astype(np.int16) + rng.integers(-3, 4, img2.shape), 0, 255).astype(np.uint8)
-    strip, sliver = _box((90, 120), 62, 65, 32, 88), _box((90, 120), 28, 30, 32, 48)
-    out = peel_colour_strips(img2, obj | strip | sliver, layers=5, hue_weight=BoardConfig().colour_peel_hue_weight)
-    assert out[obj].all() and not out[strip].any() and not out[sliver].any()

@@ -295,7 +295,9 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
     if obj.board:
         cap += ["--board", str(obj.board)]
     cap += ["--camera", str(obj.camera)] if obj.camera else ["--calibrate"]
-    label = ["label", str(scene), "--obj-id", str(obj.obj_id)]
+    # every path a later stage reads is set here, not left to a command's default: a section that
+    # moved one (``label: {out: ...}``) would leave the next stage reading nothing; check_sections refuses it
+    label = ["label", str(scene), "--obj-id", str(obj.obj_id), "--out", str(scene)]
     if obj.board:
         label += ["--board", str(obj.board)]
     stages = [
@@ -312,7 +314,8 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
               figures=lambda: _reconstruct_figures(ds_root, obj.obj_id),
               previews=sorted((ds_root / "nerf" / "preview").glob("*.png"))[:4]),
         Stage("train", [scene / "nocs", scene / "scene_gt.json", scene / "mask_visib", ds_root / "models"], [ckpt],
-              ["train", str(ds_root), "--obj-id", str(obj.obj_id), "--split", "train", "--drop-resume"]
+              ["train", str(ds_root), "--obj-id", str(obj.obj_id), "--split", "train", "--drop-resume",
+               "--out", str(ckpt.parent)]
               + _opts(sec["train"]),
               resume_flag="--resume", figures=lambda: _read_json(ckpt.with_name(ckpt.stem + "_report.json")),
               previews=[ckpt.with_name(ckpt.stem + "_loss.png")]),

@@ -142,6 +142,8 @@ def test_example_configs_load(name):
 @pytest.mark.parametrize(("extra", "field", "line", "words"), [
     ("label: {metod: board}\n", "label/metod", 9, "has no option --metod"),
     ("label:\n  method: board\n  obj_id: 2\n", "label/obj_id", 11, "set by the pipeline"),
+    ("label: {out: elsewhere}\n", "label/out", 9, "set by the pipeline"),  # reconstruct would find no masks
+    ("train: {out: elsewhere}\n", "train/out", 9, "set by the pipeline"),  # predict would find no checkpoint
     ("reconstruct_: 1\n", "reconstruct_", 9, "unknown key"),
     ("train: {steps: many}\n", "train", 9, "invalid int value: 'many'"),
 ])

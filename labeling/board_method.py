@@ -217,6 +217,15 @@ class BoardConfig:
             peel took of the object in a colour like the background's; 0: off). The whole step, 40
             frames x 15 rows: boxes within 2 px 96.8 % -> 98.0 % of the frames (19 -> 12 over), IoU
             median 0.9887 -> 0.9909, p5 0.9705 -> 0.9721; 34 s per 40 frames at 8 M voxels (one core).
+        consensus_tip_px, consensus_tip_max_px, consensus_tip_hue: ... but a part of the mask the cut
+            removes within ``consensus_tip_px`` (px at 640 px width) of what the hull allows, of at
+            most ``consensus_tip_max_px`` pixels (at 640 px width, scaled with the area), that does not
+            differ from the board and whose mean colour differs in hue from the background around it by
+            ``consensus_tip_hue`` grey levels or more, stays (:func:`keep_tips`; 0 px: off). The hull
+            of masks cuts a corner's tip: the tip is thin in every view, and a few views that lose it
+            carve it (box s2 f37: 8 of the views lose the apex by 1.4-7.5 px; the hull allows it 4 px
+            short). 40 frames x 15 rows: boxes over 2 px 6 -> 5 of 600 (box s2 f37 top+4 -> +2), IoU
+            median 0.9909, p5 0.9731 unchanged; 465 pixels kept in 133 frames, 73 % of them the object's.
         bright_print_frac: after the consensus, the pixels over the black print (1 px or more from its
             edges) brighter than the lit print by more than this fraction of the print-paper contrast,
             that differ from the board in a colour the object shows, are the object's surface (neither
@@ -292,6 +301,9 @@ class BoardConfig:
     consensus_slack_px: float = 1.0
     consensus_voxels: int = 8_000_000
     consensus_fill_px: float = 3.0
+    consensus_tip_px: float = 2.0
+    consensus_tip_max_px: int = 12
+    consensus_tip_hue: float = 10.0
     bright_print_frac: float | None = 0.33
     bright_print_px: float = 6.0
 
@@ -1142,6 +1154,59 @@ def consensus_cut(mask: np.ndarray, allowed: np.ndarray, different: np.ndarray, 
     return m | (core & different & near)
 
 
+def keep_tips(before: np.ndarray, cut: np.ndarray, allowed: np.ndarray, different: np.ndarray,
+              rgb, reach_px: int = 2, max_px: int = 12, min_hue: float = 10.0, ring_px: int = 4) -> np.ndarray:
+    """``cut`` (H, W) bool (:func:`consensus_cut` of ``before`` (H, W) bool) with back the small parts
+    it removed next to a corner of what the hull allows, where the frame's colours say "object".
+
+    A part is a connected (8) set of ``before & ~cut`` pixels within ``reach_px`` (px) of ``allowed``
+    (H, W) bool, of at most ``max_px`` pixels, none of them ``different`` (H, W) bool (a strip that
+    differs from the board, a shadow, is what the cut is for); it comes back when its mean colour
+    differs in hue from the mean of the pixels outside ``before`` within ``ring_px`` of it by
+    ``min_hue`` or more (the sum over channels of |3 d - sum(d)| / 3, d the difference of the two
+    means: a scaled colour (a shadow, a darker strip of the same paper or print) has none). Why: a
+    corner's tip is thin in every view, so the few views whose masks lose it carve it from the
+    hull of the masks (:func:`consensus_hull`), which then allows less than the frame holds there;
+    the box's navy apex over the black print is not told from the print by the board model, but by
+    its hue. What comes back lies within ``reach_px`` of ``allowed``, so a box edge moves by that at
+    most. ``rgb``: (H, W, 3) uint8, or a function returning it (called only when a part qualifies
+    by size and place).
+    """
+    import cv2
+
+    if reach_px <= 0 or max_px <= 0:
+        return cut
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach_px + 1, 2 * reach_px + 1))
+    lost = before & ~cut & (cv2.dilate(allowed.astype(np.uint8), k) > 0)
+    if not lost.any():
+        return cut
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(lost.astype(np.uint8), connectivity=8)
+    cand = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] <= max_px]
+    if not cand:
+        return cut
+    img = None
+    kr = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    back = np.zeros(n, bool)
+    for i in cand:
+        x, y, w, h = stats[i, :4]
+        y0, y1 = max(y - ring_px, 0), min(y + h + ring_px, lab.shape[0])
+        x0, x1 = max(x - ring_px, 0), min(x + w + ring_px, lab.shape[1])
+        part = lab[y0:y1, x0:x1] == i
+        if different[y0:y1, x0:x1][part].any():
+            continue
+        ring = (cv2.dilate(part.astype(np.uint8), kr) > 0) & ~before[y0:y1, x0:x1]
+        if not ring.any():
+            continue
+        if img is None:
+            img = rgb() if callable(rgb) else rgb
+        crop = img[y0:y1, x0:x1].astype(np.float32)
+        d = crop[part].mean(0) - crop[ring].mean(0)
+        back[i] = float(np.abs(3.0 * d - d.sum()).sum()) / 3.0 >= min_hue
+    if not back.any():
+        return cut
+    return cut | back[lab]
+
+
 def bright_over_print(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, A: np.ndarray, C: np.ndarray,
                       frac: float, edge_px: int = 1) -> np.ndarray:
     """(H, W) bool: the pixels over the black print, ``edge_px`` (px) or more from its edges (the
@@ -1750,10 +1815,15 @@ def label_board(
         t_c = time.perf_counter()
         agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels)
         log.info("consensus of %d masks: %.1f s", len(voting), time.perf_counter() - t_c)
+        tip = int(round(cfg.consensus_tip_px * px_scale))
+        tip_max = int(round(cfg.consensus_tip_max_px * px_scale * px_scale))
         for im in im_ids if agreed is not None else []:
             q = agreed.mask(Ks[im], cam_from_board[im], width, height)
-            out_masks[im] = _clean(consensus_cut(out_masks[im], q, classes[im] == DIFFERENT, slack, fill,
-                                                 own.pop(im, None), own_px), cfg.min_component_px)
+            diff = classes[im] == DIFFERENT
+            m = consensus_cut(out_masks[im], q, diff, slack, fill, own.pop(im, None), own_px)
+            if tip > 0:  # (the frame is read again only where a part qualifies)
+                m = keep_tips(out_masks[im], m, q, diff, lambda im=im: get(im), tip, tip_max, cfg.consensus_tip_hue)
+            out_masks[im] = _clean(m, cfg.min_component_px)
     if bright:
         # a pale body's edge over the print, beyond a strip of it that passes for the paper in shadow
         reach = max(int(round(cfg.bright_print_px * px_scale)), 1)

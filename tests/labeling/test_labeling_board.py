@@ -897,6 +897,52 @@ def test_consensus_cut_and_fill():
     assert np.array_equal(consensus_cut(mask, allowed, different, 1, 0, keep=keep, keep_px=0), mask & allowed)
 
 
+def test_keep_tips_gives_back_a_coloured_corner_the_hull_cuts():
+    """A corner the hull of the masks cuts 2 px short (its tip lost in a few views) comes back when its
+    colour differs in hue from the background around it (the box's navy apex over the black print);
+    not a neutral one (the print in shadow, a darker strip of paper), not one that differs from the
+    board (a shadow), not a large part, and nothing beyond the reach."""
+    from nerfpose.labeling.board_method import consensus_cut, keep_tips
+
+    H, W = 40, 40
+    rgb = np.full((H, W, 3), (30, 33, 29), np.uint8)  # black print in shadow around the object
+    rgb[12:30, 8:32] = (40, 150, 60)  # the object's green side ...
+    allowed = np.zeros((H, W), bool)
+    allowed[12:30, 8:32] = True  # what the hull allows: the corner above row 12 is cut
+    before = allowed.copy()
+    before[10:12, 18:22] = True  # the frame's mask: a 2 x 4 tip above it ...
+    rgb[10:12, 18:22] = (22, 32, 41)  # ... navy, within 20 grey levels of the print but not of its hue
+    none = np.zeros((H, W), bool)
+    cut = consensus_cut(before, allowed, none, slack_px=1, fill_px=0)
+    assert not cut[10:12].any()
+    out = keep_tips(before, cut, allowed, none, rgb, reach_px=2, max_px=12, min_hue=10.0)
+    assert out[10:12, 18:22].all() and np.array_equal(out & ~before, cut & ~before)
+    # the image is read only when a part qualifies (here: the same, by a function)
+    calls = []
+    assert np.array_equal(keep_tips(before, cut, allowed, none, lambda: calls.append(1) or rgb), out)
+    assert calls == [1]
+    assert np.array_equal(keep_tips(allowed, allowed, allowed, none, lambda: calls.append(1) or rgb), allowed)
+    assert calls == [1]
+    # a neutral tip (the print, darker or lighter) stays cut
+    grey = rgb.copy()
+    grey[10:12, 18:22] = (18, 20, 17)
+    assert np.array_equal(keep_tips(before, cut, allowed, none, grey), cut)
+    # one that differs from the board (a shadow strip) is the cut's to take
+    diff = none.copy()
+    diff[11, 19] = True
+    assert np.array_equal(keep_tips(before, cut, allowed, diff, rgb), cut)
+    # a part larger than max_px, or beyond the reach, stays cut
+    assert np.array_equal(keep_tips(before, cut, allowed, none, rgb, max_px=7), cut)
+    far = allowed.copy()
+    far[6:12, 18:22] = True  # 6 rows: only the 2 within reach come back
+    rgb2 = rgb.copy()
+    rgb2[6:12, 18:22] = (22, 32, 41)
+    cut2 = consensus_cut(far, allowed, none, slack_px=1, fill_px=0)
+    out2 = keep_tips(far, cut2, allowed, none, rgb2, reach_px=2, max_px=12)
+    assert out2[10:12, 18:22].all() and not out2[6:10].any()
+    assert np.array_equal(keep_tips(before, cut, allowed, none, rgb, reach_px=0), cut)
+
+
 def test_bright_over_print_is_neither_the_print_nor_its_shadow():
     """Over the black print (away from its edges), only what is brighter than the lit print by more
     than the fraction of the contrast counts; paper, darker pixels and the print's edge do not."""

@@ -102,6 +102,61 @@ def signed_distance_px(mask: np.ndarray) -> np.ndarray:
     return np.where(m > 0, 0.5 - d_in, d_out - 0.5).astype(np.float32)
 
 
+class CroppedDistance:
+    """:func:`signed_distance_px` of a mask (H, W) bool held on a crop: the mask's box widened by
+    ``margin_px`` (px) on each side (within the image). Inside the crop the values are the full map's
+    (the crop holds every mask pixel and a ring of background around them); beyond it, every value is
+    ``margin_px - 0.5``, which the full map's values there are not below: a hull whose field is read
+    only below that (in mm at the depth, :func:`distance_maps`) comes out the same. The consensus
+    masks of a 640 x 480 synthetic capture: 7.2 MB on crops for 49 MB full (40 views).
+
+    Attributes:
+        shape: (H, W) of the full image. sd: the crop (h, w) float32. x0, y0: its corner (px).
+        margin_px: the widening (px).
+    """
+
+    def __init__(self, mask: np.ndarray, margin_px: int) -> None:
+        H, W = mask.shape
+        rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+        m = self.margin_px = max(int(margin_px), 1)
+        self.shape = (H, W)
+        self.y0, self.x0 = max(int(rows[0]) - m, 0), max(int(cols[0]) - m, 0)
+        y1, x1 = min(int(rows[-1]) + m + 1, H), min(int(cols[-1]) + m + 1, W)
+        self.sd = signed_distance_px(mask[self.y0:y1, self.x0:x1])
+
+    def sample(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Values (N,) float32 at image points (u, v) (N,) px in [0, W-1] x [0, H-1] (bilinear)."""
+        h, w = self.sd.shape
+        lu, lv = u - self.x0, v - self.y0
+        on = (lu >= 0) & (lu <= w - 1) & (lv >= 0) & (lv <= h - 1)
+        # (beyond the crop _bilinear extrapolates from its edge; those values are replaced)
+        return np.where(on, _bilinear(self.sd, lu, lv), np.float32(self.margin_px - 0.5))
+
+
+def distance_maps(masks: np.ndarray, Ks: np.ndarray, cam_from_world: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, margin_mm: float) -> list:
+    """Per view, the signed-distance map of its mask (:func:`signed_distance_px`), on a crop
+    (:class:`CroppedDistance`) wherever the crop is exact for every point of the box [lo, hi] (3,) mm
+    whose value lies below ``margin_mm`` (mm, the px value times depth over focal length): the crop's
+    margin is that many mm at the box's nearest depth in the view. A view whose crop would be most
+    of the image, or whose camera the box reaches, keeps the full map."""
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    out = []
+    for m, K, T in zip(masks, Ks, cam_from_world):
+        z_min = float((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min())
+        if not m.any() or m.all() or z_min <= 1e-6:
+            out.append(signed_distance_px(m))
+            continue
+        f = 0.5 * (K[0, 0] + K[1, 1])
+        c = CroppedDistance(m, int(np.ceil(margin_mm * f / z_min)) + 1)
+        out.append(c if c.sd.size < 0.5 * m.size else signed_distance_px(m))
+    return out
+
+
+def _sample_distance(sd, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return sd.sample(u, v) if isinstance(sd, CroppedDistance) else _bilinear(sd, u, v)
+
+
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear samples of img (H, W) at (u, v) (N,) px, which must lie in [0, W-1] x [0, H-1]."""
     H, W = img.shape
@@ -143,7 +198,8 @@ def carve_points(
 
     Args:
         pts_world: (N, 3) mm.
-        sd_maps: V signed-distance maps (H, W) px from :func:`signed_distance_px`.
+        sd_maps: V signed-distance maps (H, W) px from :func:`signed_distance_px`, or
+            :class:`CroppedDistance` (:func:`distance_maps`).
         Ks, cam_from_world: (V, 3, 3), (V, 4, 4).
         tolerance: fraction of the views seeing a point that may place it outside their mask.
         min_views: points seen by fewer views are outside (field +inf).
@@ -179,7 +235,7 @@ def carve_points(
             continue
         val = np.full(N, -np.inf, np.float32)
         f = 0.5 * (K[0, 0] + K[1, 1])
-        val[ok] = _bilinear(sd, u[ok], vv[ok]) * (z[ok] / f).astype(np.float32)
+        val[ok] = _sample_distance(sd, u[ok], vv[ok]) * (z[ok] / f).astype(np.float32)
         n_seen += ok
         new = val
         for j in range(kmax + 1):
@@ -220,7 +276,8 @@ def carve(
     shape = tuple(int(max(1, np.ceil((hi[i] - lo[i]) / voxel_mm))) for i in range(3))
     origin = lo + 0.5 * voxel_mm
     if sd_maps is None:
-        sd_maps = [signed_distance_px(m) for m in masks]
+        # cropped maps: the field is exact below 4 voxels (what the occupancy and the surface read)
+        sd_maps = distance_maps(masks, Ks, T, lo, hi, 4.0 * voxel_mm)
     pts = grid_centres(origin, voxel_mm, shape).reshape(-1, 3)
     field = np.empty(len(pts), np.float32)
     seen = np.empty(len(pts), np.int16)
@@ -259,9 +316,11 @@ def visual_hull(
     masks, Ks, T = _check_views(masks, Ks, cam_from_world)
     lo = np.asarray(lo, np.float64)
     hi = np.asarray(hi, np.float64)
-    sd_maps = [signed_distance_px(m) for m in masks]
     vol = float(np.prod(hi - lo))
     v0 = (vol / coarse_voxels) ** (1 / 3)
+    # cropped distance maps, exact wherever the field is below 4 coarse voxels (and 4 fine ones, which
+    # are no larger unless voxel_mm says so): the coarse test at 0.75 of a voxel and the surface read no more
+    sd_maps = distance_maps(masks, Ks, T, lo, hi, 4.0 * max(v0, voxel_mm or 0.0))
     coarse = carve(masks, Ks, T, lo, hi, v0, tolerance, min_views, max_misses, sd_maps=sd_maps, valid=valid)
     # Dilate the coarse occupancy by one voxel of slack before taking its box: a thin part may fall
     # between coarse voxel centres.
@@ -276,6 +335,8 @@ def visual_hull(
     fhi = np.minimum(coarse.origin + (idx.max(axis=0) + 2.0) * v0, hi)
     if voxel_mm is None:
         voxel_mm = (float(np.prod(fhi - flo)) / n_voxels) ** (1 / 3)
+        if voxel_mm > v0:  # (n_voxels below coarse_voxels) the maps' margin must cover 4 fine voxels
+            sd_maps = distance_maps(masks, Ks, T, lo, hi, 4.0 * voxel_mm)
     fine = carve(masks, Ks, T, flo, fhi, voxel_mm, tolerance, min_views, max_misses, sd_maps=sd_maps, valid=valid)
     if keep == "largest":
         occ = _largest_component(fine.field <= 0)

@@ -124,3 +124,48 @@ def test_weak_board_evidence_carves_only_where_many_views_agree():
     assert strict.occupancy[in_cube].mean() > 0.9  # weak as no vote alone keeps the skirt
     plain = carve(cand & ~weak, Ks, T, lo, hi, vox, tolerance=0.08)
     assert plain.occupancy[in_sphere].mean() < 0.97  # weak as board at the normal tolerance bites
+
+
+def test_cropped_distance_maps_give_the_same_hull(monkeypatch):
+    """The distance maps held on crops around each mask (a fraction of the image) give the same hull
+    as the full maps: the same occupancy, the same surface, the same field wherever it is below the
+    crops' margin; the crops hold the full map's values inside and the margin, no more than the full map's, beyond."""
+    import nerfpose.labeling.hull as hull_mod
+    from nerfpose.labeling.hull import CroppedDistance, _bilinear, distance_maps
+
+    global W, H, K
+    saved = W, H, K
+    W, H = 320, 240
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    try:
+        T = _views(10, seed=3)
+        masks = np.stack([_sphere_mask(t) for t in T])
+    finally:
+        W, H, K = saved
+    Ks = np.repeat(np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])[None], len(T), 0)
+    lo, hi = np.full(3, -25.0), np.full(3, 25.0)
+    maps = distance_maps(masks, Ks, T, lo, hi, 10.0)
+    crops = [m for m in maps if isinstance(m, CroppedDistance)]
+    assert len(crops) == len(T)
+    assert max(c.sd.size for c in crops) < 0.35 * 320 * 240  # (the sphere: ~8 % of the image)
+    full0 = signed_distance_px(masks[0])
+    c = maps[0]
+    rng = np.random.default_rng(0)
+    u, v = rng.uniform(0, 319, 5000), rng.uniform(0, 239, 5000)
+    h, w = c.sd.shape
+    inside = (u >= c.x0) & (u <= c.x0 + w - 1) & (v >= c.y0) & (v <= c.y0 + h - 1)
+    assert inside.any() and (~inside).any()
+    np.testing.assert_allclose(c.sample(u[inside], v[inside]), _bilinear(full0, u[inside], v[inside]), atol=1e-4)
+    out = c.sample(u[~inside], v[~inside])  # beyond the crop: the margin, a lower bound of the full map's
+    assert np.all(out == c.margin_px - 0.5) and np.all(_bilinear(full0, u[~inside], v[~inside]) >= out - 1e-4)
+
+    kw = dict(n_voxels=60_000, coarse_voxels=8_000, tolerance=0.1)
+    cropped = visual_hull(masks, Ks, T, lo, hi, **kw)
+    monkeypatch.setattr(hull_mod, "distance_maps", lambda m, *a: [signed_distance_px(x) for x in m])
+    full = visual_hull(masks, Ks, T, lo, hi, **kw)
+    assert np.array_equal(cropped.occupancy, full.occupancy) and cropped.occupancy.any()
+    near = np.abs(full.field) < 4.0 * full.voxel_mm
+    np.testing.assert_array_equal(cropped.field[near], full.field[near])
+    v1, f1 = cropped.mesh()
+    v2, f2 = full.mesh()
+    assert np.array_equal(f1, f2) and np.allclose(v1, v2)

@@ -1154,6 +1154,12 @@ def consensus_cut(mask: np.ndarray, allowed: np.ndarray, different: np.ndarray, 
     return m | (core & different & near)
 
 
+def _hue_sum3(diff: np.ndarray) -> np.ndarray:
+    """Three times the hue difference of colour differences ``diff`` (..., 3): the sum over channels of
+    |3 d - sum(d)| (integer for integer input; a scaled grey difference has none)."""
+    return np.abs(3 * diff - diff.sum(-1, keepdims=True)).sum(-1, dtype=diff.dtype if diff.dtype.kind == "f" else np.int32)
+
+
 def keep_tips(before: np.ndarray, cut: np.ndarray, allowed: np.ndarray, different: np.ndarray,
               rgb, reach_px: int = 2, max_px: int = 12, min_hue: float = 10.0, ring_px: int = 4) -> np.ndarray:
     """``cut`` (H, W) bool (:func:`consensus_cut` of ``before`` (H, W) bool) with back the small parts
@@ -1200,8 +1206,7 @@ def keep_tips(before: np.ndarray, cut: np.ndarray, allowed: np.ndarray, differen
         if img is None:
             img = rgb() if callable(rgb) else rgb
         crop = img[y0:y1, x0:x1].astype(np.float32)
-        d = crop[part].mean(0) - crop[ring].mean(0)
-        back[i] = float(np.abs(3.0 * d - d.sum()).sum()) / 3.0 >= min_hue
+        back[i] = float(_hue_sum3(crop[part].mean(0) - crop[ring].mean(0))) / 3.0 >= min_hue
     if not back.any():
         return cut
     return cut | back[lab]
@@ -1500,7 +1505,7 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
             diff = img[yy, xx] - c
             d0 = d = np.abs(diff).sum(1, dtype=np.int32)
             if hue_weight > 0:  # |3 diff - its channel sum| / 3: the hue's part of the difference
-                dh = np.abs(3 * diff - diff.sum(1, keepdims=True)).sum(1, dtype=np.int32)
+                dh = _hue_sum3(diff)
                 d = d0 + (float(hue_weight) / 3.0 * dh).astype(np.int32)
             r2 = dy * dy + dx * dx
             if r2 <= Ri * Ri:

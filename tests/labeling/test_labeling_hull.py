@@ -25,7 +25,7 @@ def _views(n=8, seed=0):
     return np.stack(Ts)
 
 
-def _sphere_mask(T):
+def _sphere_mask(T, K=K, W=W, H=H):
     c = T[:3, 3]  # sphere centre (world origin) in the camera
     us, vs = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
     d = np.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], np.ones_like(us)], -1)
@@ -133,16 +133,10 @@ def test_cropped_distance_maps_give_the_same_hull(monkeypatch):
     import nerfpose.labeling.hull as hull_mod
     from nerfpose.labeling.hull import CroppedDistance, _bilinear, distance_maps
 
-    global W, H, K
-    saved = W, H, K
-    W, H = 320, 240
-    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
-    try:
-        T = _views(10, seed=3)
-        masks = np.stack([_sphere_mask(t) for t in T])
-    finally:
-        W, H, K = saved
-    Ks = np.repeat(np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])[None], len(T), 0)
+    K2 = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    T = _views(10, seed=3)
+    masks = np.stack([_sphere_mask(t, K2, 320, 240) for t in T])
+    Ks = np.repeat(K2[None], len(T), 0)
     lo, hi = np.full(3, -25.0), np.full(3, 25.0)
     maps = distance_maps(masks, Ks, T, lo, hi, 10.0)
     crops = [m for m in maps if isinstance(m, CroppedDistance)]

@@ -74,8 +74,12 @@ def _find_board(scene_dir: Path, given: Path | None):
 
 
 def load_boxes(path: Path, im_ids: list[int], width: int, height: int) -> dict[int, list[float]]:
-    """{im_id: [x, y, w, h]} from a JSON file: ``{"0": [x, y, w, h], ...}`` or BOP-like
-    ``{"0": [{"bbox_obj": [...]}, ...]}``; every image must have one."""
+    """{im_id: [x, y, w, h] or None} from a JSON file: ``{"0": [x, y, w, h], ...}`` or BOP-like
+    ``{"0": [{"bbox_visib": [...]}, ...]}`` (``scene_gt_info.json``); every image must have one.
+    Boxes are BOP's (``w = x_max - x_min``, so 0 is one column); ``[-1, -1, -1, -1]``, BOP's box of an
+    object that is not visible, gives ``None`` (an empty mask, flagged ``empty``)."""
+    from nerfpose.labeling.grabcut import is_absent_box
+
     try:
         d = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -97,9 +101,13 @@ def load_boxes(path: Path, im_ids: list[int], width: int, height: int) -> dict[i
             box = [float(x) for x in v]
         except (TypeError, ValueError):
             box = []
-        if len(box) != 4 or not np.all(np.isfinite(box)) or box[2] <= 0 or box[3] <= 0:
-            raise InputError(f"box must be [x, y, w, h] with w, h > 0, got {v!r}", file=path, field=str(im))
-        if box[0] >= width or box[1] >= height or box[0] + box[2] <= 0 or box[1] + box[3] <= 0:
+        if len(box) == 4 and is_absent_box(box):
+            out[im] = None
+            continue
+        if len(box) != 4 or not np.all(np.isfinite(box)) or box[2] < 0 or box[3] < 0:
+            raise InputError(f"box must be [x, y, w, h] with w, h >= 0 (BOP: w = x_max - x_min) or "
+                             f"[-1, -1, -1, -1] (not visible), got {v!r}", file=path, field=str(im))
+        if box[0] >= width or box[1] >= height or box[0] + box[2] < 0 or box[1] + box[3] < 0:
             raise InputError(f"box {box} lies outside the {width}x{height} image", file=path, field=str(im))
         out[im] = box
     return out
@@ -163,9 +171,12 @@ def run(args: argparse.Namespace) -> int:
             from nerfpose.labeling.multiview import multiview_refine
 
             scene.require_poses()
-            K = np.stack([scene.cameras[i].K for i in ids])
-            T = np.stack([scene.cameras[i].cam_from_world for i in ids])
-            masks, cons = multiview_refine(scene.rgb, ids, K, T, masks, progress=bar)
+            seen = [i for i in ids if boxes[i] is not None]  # a frame that does not see the object has no vote
+            K = np.stack([scene.cameras[i].K for i in seen])
+            T = np.stack([scene.cameras[i].cam_from_world for i in seen])
+            refined, seen_cons = multiview_refine(scene.rgb, seen, K, T, {i: masks[i] for i in seen}, progress=bar)
+            masks.update(refined)
+            cons.update(seen_cons)
         for i in ids:
             labels[i] = FrameLabel(masks[i], masks[i], cons[i], border_flags(masks[i]))
     elif method == "depth":

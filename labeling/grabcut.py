@@ -28,22 +28,40 @@ def _crop_box(x0: int, y0: int, x1: int, y1: int, W: int, H: int, margin: float)
 GRABCUT_SEED = 0
 
 
-def run_grabcut(img_bgr: np.ndarray, gc_mask: np.ndarray, iters: int, rect=None) -> np.ndarray:
+def run_grabcut(img_bgr: np.ndarray, gc_mask: np.ndarray, iters: int, rect=None, min_fg_px: int = 0) -> np.ndarray:
     """GrabCut (``cv2.grabCut``) from ``rect`` or, without it, from the ``gc_mask`` labels; (h, w) bool
-    of the pixels it calls (probably) foreground. Reseeds OpenCV's RNG (:data:`GRABCUT_SEED`)."""
+    of the pixels it calls (probably) foreground. Reseeds OpenCV's RNG (:data:`GRABCUT_SEED`).
+
+    The iterations run one at a time (the colour models carried over, as one call with ``iters``
+    does); when one leaves fewer than ``min_fg_px`` foreground pixels, the iteration before it is the
+    result. From a box on a small or low-contrast object, the re-learnt foreground model can lose
+    the object in a later iteration and leave nothing (the 12-frame 160x120 test capture: one frame
+    empty after 5 iterations from its box, IoU 0.94 after 1)."""
     import cv2
 
     cv2.setRNGSeed(GRABCUT_SEED)
     bgd = np.zeros((1, 65), np.float64)
     fgd = np.zeros((1, 65), np.float64)
     m = gc_mask.copy()
-    if rect is not None:
-        cv2.grabCut(img_bgr, m, rect, bgd, fgd, iters, cv2.GC_INIT_WITH_RECT)
-    else:
-        if not np.isin(m, (cv2.GC_FGD, cv2.GC_PR_FGD)).any() or not np.isin(m, (cv2.GC_BGD, cv2.GC_PR_BGD)).any():
-            return np.isin(m, (cv2.GC_FGD, cv2.GC_PR_FGD))
-        cv2.grabCut(img_bgr, m, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
-    return np.isin(m, (cv2.GC_FGD, cv2.GC_PR_FGD))
+    fg_labels = (cv2.GC_FGD, cv2.GC_PR_FGD)
+    if rect is None and (not np.isin(m, fg_labels).any() or not np.isin(m, (cv2.GC_BGD, cv2.GC_PR_BGD)).any()):
+        return np.isin(m, fg_labels)
+    mode = cv2.GC_INIT_WITH_RECT if rect is not None else cv2.GC_INIT_WITH_MASK
+    fg = None
+    for k in range(max(int(iters), 1)):
+        cv2.grabCut(img_bgr, m, rect if k == 0 else None, bgd, fgd, 1, mode if k == 0 else cv2.GC_EVAL)
+        now = np.isin(m, fg_labels)
+        if fg is not None and int(now.sum()) < min_fg_px:
+            log.debug("grabcut: iteration %d left %d px (< %d): keeping iteration %d", k + 1, now.sum(), min_fg_px, k)
+            return fg
+        fg = now
+    return fg
+
+
+def is_absent_box(box_xywh) -> bool:
+    """True for BOP's box of an object that is not visible, ``[-1, -1, -1, -1]`` (``calc_2d_bbox`` of an
+    empty mask, as ``scene_gt_info.json`` writes it)."""
+    return len(box_xywh) == 4 and all(float(v) == -1.0 for v in box_xywh)
 
 
 def grabcut_box(rgb: np.ndarray, box_xywh, iters: int = 5, max_side: int = 640, margin: float = 0.15) -> np.ndarray:
@@ -51,19 +69,23 @@ def grabcut_box(rgb: np.ndarray, box_xywh, iters: int = 5, max_side: int = 640, 
 
     Args:
         rgb: (H, W, 3) uint8 RGB.
-        box_xywh: [x, y, w, h] px, BOP's convention (``w = x_max - x_min``: columns x .. x + w inside).
+        box_xywh: [x, y, w, h] px, BOP's convention (``w = x_max - x_min``: columns x .. x + w inside,
+            so ``w = 0`` is one column), or ``None`` / BOP's ``[-1, -1, -1, -1]`` for "not visible".
         iters: GrabCut iterations.
         max_side: the crop is shrunk so its longer side is at most this (px).
         margin: crop margin around the box, as a fraction of the box's longer side.
     Returns:
-        (H, W) bool mask (all False for an empty box).
+        (H, W) bool mask (all False for a box that is not visible or lies outside the image).
     """
     import cv2
 
     H, W = rgb.shape[:2]
+    if box_xywh is None or is_absent_box(box_xywh):
+        return np.zeros((H, W), bool)
     x, y, w, h = (float(v) for v in box_xywh)
-    if not (w > 0 and h > 0):
-        raise InputError(f"box must have positive width and height, got {list(box_xywh)}", field="box")
+    if not (w >= 0 and h >= 0):
+        raise InputError(f"box must have width and height >= 0 (BOP: w = x_max - x_min), got {list(box_xywh)}",
+                         field="box")
     x0, y0 = int(np.floor(max(x, 0))), int(np.floor(max(y, 0)))
     # BOP boxes (calc_2d_bbox): columns x .. x + w are inside
     x1, y1 = min(int(np.floor(x + w)) + 1, W), min(int(np.floor(y + h)) + 1, H)
@@ -87,7 +109,9 @@ def grabcut_box(rgb: np.ndarray, box_xywh, iters: int = 5, max_side: int = 640, 
         gc[:, [0, -1]] = cv2.GC_PR_BGD
         fg = run_grabcut(small, gc, iters)
     else:
-        fg = run_grabcut(small, gc, iters, rect=(bx0, by0, bx1 - bx0, by1 - by0))
+        # an object fills a fair part of its box: an iteration that leaves under 5 % of it has lost it
+        min_fg = int(np.ceil(0.05 * (bx1 - bx0) * (by1 - by0)))
+        fg = run_grabcut(small, gc, iters, rect=(bx0, by0, bx1 - bx0, by1 - by0), min_fg_px=min_fg)
     fg = _upscale(fg, crop.shape[1], crop.shape[0], s, small, crop)
     out[cy0:cy1, cx0:cx1] = fg
     out[:, :x0] = False

@@ -17,7 +17,8 @@ from nerfpose.errors import InputError
 
 def sam_masks(images, im_ids: list[int], boxes: dict[int, list[float]], checkpoint: str | Path | None,
               model_type: str = "vit_b") -> dict[int, np.ndarray]:
-    """{im_id: (H, W) bool}: SAM's best mask for the box (x, y, w, h) of each frame."""
+    """{im_id: (H, W) bool}: SAM's best mask for the box (x, y, w, h) of each frame (BOP's: columns
+    x .. x + w inside); an empty mask where the box is ``None`` (not visible)."""
     if checkpoint is None:
         raise InputError("the sam method needs a local SAM checkpoint: pass --sam-checkpoint PATH "
                          "(nerfpose does not download weights)", field="--sam-checkpoint")
@@ -35,6 +36,10 @@ def sam_masks(images, im_ids: list[int], boxes: dict[int, list[float]], checkpoi
     pred = SamPredictor(sam)  # pragma: no cover
     out = {}
     for im in im_ids:  # pragma: no cover
+        if boxes[im] is None:
+            img = images(im)
+            out[im] = np.zeros(img.shape[:2], bool)
+            continue
         x, y, w, h = boxes[im]
         pred.set_image(images(im))
         masks, scores, _ = pred.predict(box=np.array([x, y, x + w, y + h]), multimask_output=True)

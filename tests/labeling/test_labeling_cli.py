@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from nerfpose.cli import main
 from nerfpose.datasets.bop_io import load_mask, load_rgb, load_scene_camera, load_scene_gt_info, save_png
@@ -126,3 +127,45 @@ def test_refuses_to_replace_masks_it_did_not_write(tiny_scene, capsys):
     assert not (tiny_scene / "labeling_report.json").exists()
     assert main(args + ["--overwrite"]) == 0
     assert main(args) == 0  # now labeling's own masks: replaced without asking
+
+
+def test_grabcut_reads_bop_boxes_of_frames_that_do_not_see_the_object(tiny_scene, tmp_path):
+    """A ``scene_gt_info.json`` as the boxes file: BOP writes [-1, -1, -1, -1] where the object is not
+    visible; that frame gets an empty mask, flagged, and the others are labelled as usual (frame 7's
+    GrabCut lost the object in its 5th iteration and gave an empty mask before run_grabcut kept the
+    last iteration that holds some of it)."""
+    from nerfpose.errors import InputError
+    from nerfpose.labeling.cli import load_boxes
+
+    ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
+    info = {}
+    for i in ids:
+        x, y, w, h = mask_box(load_mask(tiny_scene / "gt_mask" / f"{i:06d}_000000.png"))
+        info[str(i)] = [{"bbox_obj": [x, y, w, h], "bbox_visib": [x - 2, y - 2, w + 4, h + 4]}]
+    info["3"][0]["bbox_visib"] = [-1, -1, -1, -1]
+    (tmp_path / "info.json").write_text(json.dumps(info))
+    out = tmp_path / "gc"
+    assert main(["label", str(tiny_scene), "--method", "grabcut", "--boxes", str(tmp_path / "info.json"),
+                 "--out", str(out)]) == 0
+    assert not load_mask(out / "mask_visib" / "000003_000000.png").any()
+    rep = json.loads((out / "labeling_report.json").read_text())
+    flags = {int(k): f["flags"] for k, f in rep["frames"].items()}
+    assert "empty" in flags[3] and not any("empty" in flags[i] for i in ids if i != 3)
+    assert load_scene_gt_info(out / "scene_gt_info.json")[3][0].bbox_visib == (-1, -1, -1, -1)
+    assert np.median(np.delete(_ious(tiny_scene, out), ids.index(3))) > 0.7
+    # with the multi-view refinement, the frame without the object has no vote in the hull
+    out = tmp_path / "mv"
+    assert main(["label", str(tiny_scene), "--method", "grabcut", "--boxes", str(tmp_path / "info.json"),
+                 "--multiview", "--out", str(out)]) == 0
+    rep = json.loads((out / "labeling_report.json").read_text())
+    assert rep["frames"]["3"]["area_px"] == 0 and rep["frames"]["3"]["consistency"] is None
+    assert all(rep["frames"][str(i)]["consistency"] is not None for i in ids if i != 3)
+    assert np.median(np.delete(_ious(tiny_scene, out), ids.index(3))) > 0.7
+
+    # one column or row is a box (w = x_max - x_min = 0); a negative size is refused, naming the frame
+    W, H = 160, 120
+    (tmp_path / "b.json").write_text(json.dumps({"0": [5, 6, 0, 3], "1": [5, 6, 4, -2]}))
+    assert load_boxes(tmp_path / "b.json", [0], W, H) == {0: [5.0, 6.0, 0.0, 3.0]}
+    with pytest.raises(InputError) as e:
+        load_boxes(tmp_path / "b.json", [0, 1], W, H)
+    assert e.value.field == "1" and "b.json" in str(e.value)

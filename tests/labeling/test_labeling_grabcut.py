@@ -37,7 +37,14 @@ def test_grabcut_refine_improves_a_dilated_prior():
     assert mask_iou(ref, obj) > 0.93
 
 
-def test_bad_box():
+def test_box_edges_follow_bop():
+    """BOP's boxes: ``w = x_max - x_min``, so w = 0 is one column; [-1, -1, -1, -1] is "not visible"."""
     img, _ = _image()
-    with pytest.raises(InputError):
-        grabcut_box(img, [10, 10, 0, 5])
+    img[10:16, 10] = (250, 125, 50)  # a one-column object
+    m = grabcut_box(img, [10, 10, 0, 5])
+    assert m.any() and not m[:, :10].any() and not m[:, 11:].any() and not m[:10].any() and not m[16:].any()
+    assert not grabcut_box(img, [-1, -1, -1, -1]).any()
+    assert not grabcut_box(img, None).any()
+    for bad in ([10, 10, -3, 5], [10, 10, 5, -1], [-1, -1, -1, 5]):
+        with pytest.raises(InputError):
+            grabcut_box(img, bad)

@@ -235,6 +235,16 @@ class BoardConfig:
             passes for the paper in shadow (40 frames x 15 rows, on the kept masks: boxes over 2 px
             12 -> 10, IoU p5 0.9721 -> 0.9734).
         bright_print_px: ... within this distance (px at 640 px width) of the mask.
+        wide_peel_layers, wide_peel_gap_px, wide_peel_radius_px, wide_peel_inner_px, wide_peel_ratio,
+            wide_peel_max_dist: last, the colour peel (:func:`peel_colour_strips`) again, up to this
+            many layers, its references ``wide_peel_gap_px`` (px at 640 px width) away on both sides
+            of the outline (the background's within ``wide_peel_radius_px``, the object's within
+            ``wide_peel_inner_px``), a pixel going below a stricter ratio and distance (0 layers:
+            off). The first peel's 2 px gap makes a strip 2-3 px thick its own inner reference (box
+            s1 f0: 3 columns of the black print in the box's shadow beside its red face, left edge
+            3 px out); this one reaches past it. 40 frames x 15 rows, on the kept masks: boxes over
+            2 px 5 -> 4 of 600 (box s1 f0 left-3 -> -0), IoU median 0.9909 -> 0.9910, p5 0.9731 ->
+            0.9730; 855 pixels peeled in 229 frames, 86 % of them not the object's.
     """
 
     px_per_mm: float = 4.0
@@ -306,6 +316,12 @@ class BoardConfig:
     consensus_tip_hue: float = 10.0
     bright_print_frac: float | None = 0.33
     bright_print_px: float = 6.0
+    wide_peel_layers: int = 3
+    wide_peel_gap_px: float = 4.0
+    wide_peel_radius_px: float = 4.0
+    wide_peel_inner_px: float = 8.0
+    wide_peel_ratio: float = 0.35
+    wide_peel_max_dist: float = 15.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1453,7 +1469,8 @@ def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radiu
     not a mean, so that a textured object or background is its own reference. What it cannot tell
     apart: an object's dark outline over the black print (the box's apex: s0 f29 top edge 1 -> 3 px,
     s2 f32 2 -> 4 px, by the plain distance; see ``hue_weight``), and a strip thicker than the reference
-    gap whose own deep pixels are its reference (cylinder s1 f29: 5 px of paper above the rim, left).
+    gap whose own deep pixels are its reference (cylinder s1 f29: 5 px of paper above the rim, left;
+    :func:`label_board` peels again with a gap of 4 px, ``BoardConfig.wide_peel_*``).
     ``hue_weight`` adds that many times the sum of absolute differences of the two colours less their
     channel means (their hue): a dark coloured surface (navy, 20 grey levels from the black print in
     shadow in sum) is then told from the neutral print and its shadow, which were the reference of the
@@ -1838,13 +1855,22 @@ def label_board(
             n_added += int(m.sum() - out_masks[im].sum())
             out_masks[im] = m
         log.info("bright surface over the print: %d pixels added", n_added)
+    wide_gap = max(int(round(cfg.wide_peel_gap_px * px_scale)), 1)
     for im in im_ids:
         m = out_masks[im]
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
+        rgb_im = get(im) if m.any() and (cfg.wide_peel_layers > 0 or cfg.refine == "grabcut") else None
+        if cfg.wide_peel_layers > 0 and m.any():
+            # a strip 2-3 px thick that the first peel's 2 px gap made its own reference
+            m = out_masks[im] = _clean(
+                peel_colour_strips(rgb_im, m, cfg.wide_peel_layers, cfg.wide_peel_radius_px * px_scale,
+                                   cfg.wide_peel_inner_px * px_scale, wide_gap, cfg.wide_peel_ratio,
+                                   cfg.wide_peel_max_dist, hue_weight=cfg.colour_peel_hue_weight),
+                cfg.min_component_px)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 
-            m = out_masks[im] = grabcut_refine(get(im), m, band_px=3.0, iters=3, sure_bg=(classes[im] == BOARD) & ~P)
+            m = out_masks[im] = grabcut_refine(rgb_im, m, band_px=3.0, iters=3, sure_bg=(classes[im] == BOARD) & ~P)
         if not m.any():
             flags[im].append("empty")
         cons[im] = mask_iou(m, P) if P.any() else 0.0

@@ -732,6 +732,35 @@ def test_colour_peel_removes_background_strips_and_keeps_the_object():
     assert out2[shadow_strip].sum() >= 0.9 * shadow_strip.sum()
 
 
+def test_wide_peel_takes_a_strip_that_is_its_own_reference_at_the_first_gap():
+    """Box s1 f0's left edge: 3 columns of the black print in the box's shadow, beside its red face,
+    are in the mask. At the first peel's 2 px gap the strip's own inner columns are the object's
+    reference, so it stays; the wide peel's references lie 4 px away on both sides (the print left of
+    it, the red face right of it) and it goes. The face stays whole, and so does a red tab 3 px wide
+    (a thin part, of the face's colour)."""
+    from nerfpose.labeling.board_method import BoardConfig, peel_colour_strips
+
+    rng = np.random.default_rng(3)
+    shape = (70, 90)
+    img = np.full(shape + (3,), 36, np.uint8)  # the black print in shadow
+    face = _box(shape, 10, 60, 30, 70)
+    tab = _box(shape, 30, 40, 70, 73)
+    img[face | tab] = np.clip(np.array([115, 34, 26]) + rng.integers(-3, 4, (int((face | tab).sum()), 3)), 0, 255)
+    strip = _box(shape, 20, 50, 27, 30)
+    img[strip] = 32  # the shadow a little deeper next to the box
+    mask = face | tab | strip
+    cfg = BoardConfig()
+    first = peel_colour_strips(img, mask, cfg.colour_peel_layers, cfg.colour_peel_radius_px,
+                               cfg.colour_peel_inner_px, 2, cfg.colour_peel_ratio, cfg.colour_peel_max_dist,
+                               hue_weight=cfg.colour_peel_hue_weight)
+    assert first[strip].sum() >= 0.9 * strip.sum()
+    wide = peel_colour_strips(img, first, cfg.wide_peel_layers, cfg.wide_peel_radius_px, cfg.wide_peel_inner_px,
+                              int(cfg.wide_peel_gap_px), cfg.wide_peel_ratio, cfg.wide_peel_max_dist,
+                              hue_weight=cfg.colour_peel_hue_weight)
+    assert not wide[strip].any()
+    assert np.array_equal(wide, face | tab)
+
+
 def test_colour_gate_trims_board_in_colours_the_object_does_not_show():
     """The hull overshoots 10 px onto the white paper left of a red object with a cream rim 3 px wide;
     the rim passes for the paper where it lies over it (BOARD there) and stands out over the black

@@ -73,7 +73,7 @@ def _find_board(scene_dir: Path, given: Path | None):
     return None
 
 
-def load_boxes(path: Path, im_ids: list[int], width: int, height: int) -> dict[int, list[float]]:
+def load_boxes(path: Path, im_ids: list[int], width: int, height: int) -> dict[int, list[float] | None]:
     """{im_id: [x, y, w, h] or None} from a JSON file: ``{"0": [x, y, w, h], ...}`` or BOP-like
     ``{"0": [{"bbox_visib": [...]}, ...]}`` (``scene_gt_info.json``); every image must have one.
     Boxes are BOP's (``w = x_max - x_min``, so 0 is one column); ``[-1, -1, -1, -1]``, BOP's box of an

@@ -15,7 +15,7 @@ import numpy as np
 from nerfpose.errors import InputError
 
 
-def sam_masks(images, im_ids: list[int], boxes: dict[int, list[float]], checkpoint: str | Path | None,
+def sam_masks(images, im_ids: list[int], boxes: dict[int, list[float] | None], checkpoint: str | Path | None,
               model_type: str = "vit_b") -> dict[int, np.ndarray]:
     """{im_id: (H, W) bool}: SAM's best mask for the box (x, y, w, h) of each frame (BOP's: columns
     x .. x + w inside); an empty mask where the box is ``None`` (not visible)."""

@@ -30,7 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="labeling method (default: board when the scene has camera poses, else grabcut)")
     p.add_argument("--obj-id", type=int, default=1, help="object id written to the report (default 1)")
     p.add_argument("--boxes", type=Path, default=None,
-                   help="JSON {im_id: [x, y, w, h]} (px) for grabcut / sam / depth")
+                   help="JSON {im_id: [x, y, w, h]} (px, BOP's: w = x_max - x_min) or a scene_gt_info.json "
+                        "(its bbox_visib) for grabcut / sam / depth; [-1, -1, -1, -1]: not visible")
     p.add_argument("--board", type=Path, default=None,
                    help="board.yaml (default: beside the scene, or the board in capture_report.json)")
     p.add_argument("--out", type=Path, default=None, help="write the labels here (default: SCENE_DIR)")
@@ -167,11 +168,11 @@ def run(args: argparse.Namespace) -> int:
 
             masks = {i: grabcut_box(scene.rgb(i), boxes[i]) for i in bar(ids, desc="grabcut")}
         cons = {i: None for i in ids}
-        if args.multiview:
+        seen = [i for i in ids if boxes[i] is not None]  # a frame that does not see the object has no vote
+        if args.multiview and seen:
             from nerfpose.labeling.multiview import multiview_refine
 
             scene.require_poses()
-            seen = [i for i in ids if boxes[i] is not None]  # a frame that does not see the object has no vote
             K = np.stack([scene.cameras[i].K for i in seen])
             T = np.stack([scene.cameras[i].cam_from_world for i in seen])
             refined, seen_cons = multiview_refine(scene.rgb, seen, K, T, {i: masks[i] for i in seen}, progress=bar)

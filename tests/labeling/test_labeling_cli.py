@@ -161,6 +161,13 @@ def test_grabcut_reads_bop_boxes_of_frames_that_do_not_see_the_object(tiny_scene
     assert rep["frames"]["3"]["area_px"] == 0 and rep["frames"]["3"]["consistency"] is None
     assert all(rep["frames"][str(i)]["consistency"] is not None for i in ids if i != 3)
     assert np.median(np.delete(_ious(tiny_scene, out), ids.index(3))) > 0.7
+    # no frame sees the object: every mask empty and flagged, no hull to carve
+    (tmp_path / "none.json").write_text(json.dumps({str(i): [-1, -1, -1, -1] for i in ids}))
+    out = tmp_path / "none"
+    assert main(["label", str(tiny_scene), "--method", "grabcut", "--boxes", str(tmp_path / "none.json"),
+                 "--multiview", "--out", str(out)]) == 0
+    rep = json.loads((out / "labeling_report.json").read_text())
+    assert all(f["area_px"] == 0 and "empty" in f["flags"] for f in rep["frames"].values())
 
     # one column or row is a box (w = x_max - x_min = 0); a negative size is refused, naming the frame
     W, H = 160, 120

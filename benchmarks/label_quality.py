@@ -13,7 +13,11 @@ Real (--dtu): DTU scan 37 (../shared/data/dtu_scan37_neus_subset): GrabCut from 
 masks, then the multi-view visual-hull refinement with the given cameras.
 
     python benchmarks/label_quality.py [--objects blob,box,cylinder,thin,dark] [--seeds 0,1,2]
-        [--frames 150] [--size 640x480] [--work /tmp/nerfpose_label_bench] [--dtu] [--refine grabcut] [--keep]
+        [--frames 150] [--size 640x480] [--work-width 640] [--work /tmp/nerfpose_label_bench] [--dtu]
+        [--refine grabcut] [--keep]
+
+Frames wider than --work-width are labelled at that width and their masks upsampled along the colour
+edges (the method's default, ``BoardConfig.work_width``); ``--work-width 0`` labels them at full size.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path, refine: str,
-              keep: bool = False) -> dict:
+              keep: bool = False, work_width: int | None = 640) -> dict:
     from nerfpose.capture.board import load_board
     from nerfpose.datasets.bop_io import load_mask, load_scene_camera
     from nerfpose.datasets.synth import SynthConfig, make_capture
@@ -48,7 +52,7 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
     ids = scene.im_ids
     t0 = time.perf_counter()
     res = label_board(scene.rgb, ids, {i: cams[i].K for i in ids}, {i: cams[i].cam_from_world for i in ids},
-                      spec, scene.width, scene.height, BoardConfig(refine=refine))
+                      spec, scene.width, scene.height, BoardConfig(refine=refine, work_width=work_width))
     dt = time.perf_counter() - t0
     if keep:
         np.savez_compressed(cap / f"board_masks_{refine}.npz", **{f"{i:06d}": res.masks[i] for i in ids})
@@ -107,6 +111,8 @@ def main() -> None:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--work", type=Path, default=Path("/tmp/nerfpose_label_bench"))
     ap.add_argument("--refine", default="none", choices=("none", "grabcut"))
+    ap.add_argument("--work-width", type=int, default=640,
+                    help="board method's working width (default 640; 0: label at the capture's size)")
     ap.add_argument("--dtu", action="store_true", help="also the real DTU table")
     ap.add_argument("--keep", action="store_true",
                     help="keep each capture's masks (board_masks_<refine>.npz beside it, under --work)")
@@ -116,13 +122,13 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     if not args.no_synth:
         print(f"board method, {args.frames} frames at {size[0]}x{size[1]}, IoU vs GT mask_visib "
-              f"(refine={args.refine}); box error = largest |edge difference| of bbox_visib, px")
+              f"(refine={args.refine}, work width {args.work_width or 'full'}); box error = largest |edge difference| of bbox_visib, px")
         print(f"{'object':9s} {'seed':>4s} {'median':>7s} {'p5':>7s} {'min':>7s} {'box med':>7s} "
               f"{'box p95':>7s} {'box max':>7s} {'box<=2':>6s} {'flag':>4s} {'s/frame':>7s}  worst box edge")
         allv, allb = [], []
         for obj in args.objects.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
-                r = synth_row(obj, seed, args.frames, size, args.work, args.refine, args.keep)
+                r = synth_row(obj, seed, args.frames, size, args.work, args.refine, args.keep, args.work_width or None)
                 allv.append(r["ious"])
                 allb.append(r["boxerr"])
                 print(f"{obj:9s} {seed:4d} {r['median']:7.4f} {r['p5']:7.4f} {r['min']:7.4f} {r['box_med']:7.1f} "

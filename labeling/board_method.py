@@ -63,6 +63,7 @@ import numpy as np
 from nerfpose.capture.board import BoardSpec, board_image
 from nerfpose.errors import InputError
 from nerfpose.labeling.hull import HullGrid, HullProjector, carve, intersect_hulls, mask_iou, visual_hull
+from nerfpose.labeling.resample import resize_rgb, upsample_mask, working_size
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,11 @@ class BoardConfig:
     Attributes:
         px_per_mm: resolution of the predicted board texture.
         supersample: the board is warped at this many samples per pixel side, then area-averaged.
+        work_width: frames wider than this (px) are labelled at this width (aspect kept, area-averaged,
+            intrinsics scaled) and the masks brought back to the frame's size along its colour edges
+            (:func:`nerfpose.labeling.resample.upsample_mask`): the pixel sizes below were set and
+            measured at 640 px width, and the work grows with the pixel count (None: every frame at
+            its own size).
         diff_rel: a pixel differs from the board when some channel is off by more than this fraction
             of the local black-to-white contrast (or than ``diff_sigma`` noise sigmas, whichever is larger).
         diff_sigma: noise sigmas (estimated per frame) for the same test.
@@ -249,6 +255,7 @@ class BoardConfig:
 
     px_per_mm: float = 4.0
     supersample: int = 3
+    work_width: int | None = 640
     diff_rel: float = 0.10
     diff_sigma: float = 4.0
     shadow_range: tuple[float, float] = (0.30, 0.93)
@@ -1602,14 +1609,19 @@ def label_board(
         images: {im_id: (H, W, 3) uint8 RGB} or a function im_id -> image (read lazily, once per pass over the frames).
         im_ids: the frames to label.
         Ks: {im_id: (3, 3)}; cam_from_board: {im_id: (4, 4) mm}.
-        spec: the board. width, height: image size (px).
+        spec: the board. width, height: image size (px); a frame wider than ``cfg.work_width`` is
+            labelled at that width and its mask upsampled (see ``BoardConfig.work_width``).
         progress: optional wrapper for iterables (e.g. tqdm) used by the CLI.
+    Returns:
+        masks (H, W) bool at the frames' own size.
     """
     import cv2
 
     cfg = cfg or BoardConfig()
     get = images if callable(images) else images.__getitem__
     wrap = progress or (lambda it, **kw: it)
+    if working_size(width, height, cfg.work_width) != (width, height):
+        return _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, cfg, progress)
     tex = board_image(spec, cfg.px_per_mm, margin=True)
     classes: dict[int, np.ndarray] = {}
     extra: dict[int, dict] = {}
@@ -1875,3 +1887,28 @@ def label_board(
             flags[im].append("empty")
         cons[im] = mask_iou(m, P) if P.any() else 0.0
     return BoardLabels(out_masks, cons, flags, extra, hull)
+
+
+def _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, cfg, progress) -> BoardLabels:
+    """:func:`label_board` on the frames resized to ``cfg.work_width``; the masks upsampled to
+    ``width`` x ``height`` along each frame's colour edges, their consistency measured again against
+    the hull projected at full size (the hull is in mm and does not depend on the image size)."""
+    from dataclasses import replace
+
+    from nerfpose.geometry import scale_K
+
+    w, h = working_size(width, height, cfg.work_width)
+    s = (w / width, h / height)
+    log.info("labelling %dx%d frames at %dx%d", width, height, w, h)
+    small = label_board(lambda im: resize_rgb(get(im), (w, h)), im_ids, {im: scale_K(Ks[im], s) for im in im_ids},
+                        cam_from_board, spec, w, h, replace(cfg, work_width=None), progress)
+    proj = HullProjector(small.hull)
+    wrap = progress or (lambda it, **kw: it)
+    masks, cons = {}, {}
+    for im in wrap(im_ids, desc="upsampling masks"):
+        m = small.masks[im]
+        masks[im] = upsample_mask(get(im), m) if m.any() else np.zeros((height, width), bool)
+        P = proj.mask(Ks[im], cam_from_board[im], width, height)
+        cons[im] = mask_iou(masks[im], P) if P.any() else 0.0
+        small.extra[im]["work_size"] = [w, h]  # the report's pixel counts are at this size
+    return BoardLabels(masks, cons, small.flags, small.extra, small.hull)

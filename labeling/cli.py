@@ -50,6 +50,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="board: voxels of the fine visual-hull grid (default 1.5M; fewer is faster)")
     p.add_argument("--max-height", type=float, default=None,
                    help="board/depth: height (mm) of the volume above the board (default: its longer side)")
+    p.add_argument("--work-width", type=_work_width, default=640, metavar="PX",
+                   help="board: label frames wider than this at this width and bring the masks back to full "
+                        "size along the image's colour edges (default 640, the width the method's settings "
+                        "were measured at; 1920x1080 frames: ~10x faster; 0: every frame at its own size)")
+
+
+def _work_width(text: str) -> int | None:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0 or 0 < v < 64:
+        raise argparse.ArgumentTypeError(f"expected 0 (full size) or a width of at least 64 px, got {text!r}")
+    return v or None
 
 
 def _find_board(scene_dir: Path, given: Path | None):
@@ -146,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
         if spec is None:
             raise InputError("no board.yaml beside the scene and none in capture_report.json: pass --board",
                              file=scene.root, field="--board", hint=CAPTURE_HINT)
-        cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels)
+        cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels,
+                          work_width=args.work_width)
         res = label_board(scene.rgb, ids, {i: scene.cameras[i].K for i in ids},
                           {i: scene.cameras[i].cam_from_world for i in ids}, spec, scene.width, scene.height,
                           cfg, progress=bar)

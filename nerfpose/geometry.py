@@ -148,6 +148,19 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     return make_T(R, -R @ eye)
 
 
+def scale_K(K: np.ndarray, s: float | tuple[float, float]) -> np.ndarray:
+    """Intrinsics (..., 3, 3) of an image resized by factor ``s`` (or ``(sx, sy)``), OpenCV pixel
+    centres: ``u' = (u + 0.5) * s - 0.5``."""
+    sx, sy = (s, s) if np.isscalar(s) else s
+    K = np.array(K, dtype=np.float64)
+    K[..., 0, 0] *= sx
+    K[..., 1, 1] *= sy
+    K[..., 0, 1] *= sx
+    K[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    K[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
+    return K
+
+
 def K_from_params(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """Pinhole matrix (3, 3) from focal lengths and principal point (px)."""
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])

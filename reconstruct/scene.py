@@ -19,6 +19,7 @@ import numpy as np
 
 from nerfpose.datasets import bop_io
 from nerfpose.errors import InputError
+from nerfpose.geometry import scale_K
 
 log = logging.getLogger(__name__)
 
@@ -62,17 +63,6 @@ class SceneData:
         idx = np.asarray(idx)
         return SceneData(self.scene_dir, self.im_ids[idx], self.rgb[idx], self.mask[idx], self.K[idx],
                          self.cam_from_world[idx], self.box_centre[idx], self.scale, self.orig_size)
-
-
-def scale_K(K: np.ndarray, s: float) -> np.ndarray:
-    """Intrinsics (..., 3, 3) of an image resized by factor ``s`` (OpenCV pixel-centre convention)."""
-    K = np.array(K, dtype=np.float64)
-    K[..., 0, 0] *= s
-    K[..., 1, 1] *= s
-    K[..., 0, 1] *= s
-    K[..., 0, 2] = (K[..., 0, 2] + 0.5) * s - 0.5
-    K[..., 1, 2] = (K[..., 1, 2] + 0.5) * s - 0.5
-    return K
 
 
 def background_estimate(rgb: np.ndarray, mask: np.ndarray, ring_px: int = 2, radius_px: int = 3) -> np.ndarray:

@@ -176,3 +176,12 @@ def test_grabcut_reads_bop_boxes_of_frames_that_do_not_see_the_object(tiny_scene
     with pytest.raises(InputError) as e:
         load_boxes(tmp_path / "b.json", [0, 1], W, H)
     assert e.value.field == "1" and "b.json" in str(e.value)
+
+
+def test_work_width_option(tiny_scene, capsys):
+    from nerfpose.labeling.cli import _work_width
+
+    assert _work_width("0") is None and _work_width("640") == 640
+    assert main(["label", str(tiny_scene), "--work-width", "12"]) == 2
+    assert "--work-width" in capsys.readouterr().err
+    assert not (tiny_scene / "mask").exists()

@@ -1,0 +1,105 @@
+"""Labeling at a working width: sizes, intrinsics, and the colour-guided upsampling of the masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nerfpose.geometry import scale_K
+from nerfpose.labeling.hull import mask_iou
+from nerfpose.labeling.resample import guided_filter, upsample_mask, working_size
+
+
+def test_working_size_keeps_the_aspect_and_leaves_small_frames_alone():
+    assert working_size(1920, 1080, 640) == (640, 360)
+    assert working_size(4032, 3024, 640) == (640, 480)
+    assert working_size(640, 480, 640) == (640, 480)
+    assert working_size(320, 240, 640) == (320, 240)
+    assert working_size(1920, 1080, None) == (1920, 1080)
+
+
+def test_scale_K_maps_pixel_centres_and_round_trips():
+    K = np.array([[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]])
+    half = scale_K(K, 0.5)
+    assert half[0, 2] == pytest.approx(159.5) and half[1, 2] == pytest.approx(119.5)  # centre stays centre
+    assert half[0, 0] == 250.0 and half[1, 1] == 255.0
+    np.testing.assert_allclose(scale_K(half, 2.0), K)
+    xy = scale_K(K, (1 / 3, 0.5))
+    assert xy[0, 0] == pytest.approx(500 / 3) and xy[1, 1] == 255.0
+
+
+def _disc_scene(n=192, s=3, r=50.3, c=(95.2, 97.7)):
+    yy, xx = np.mgrid[:n, :n]
+    gt = (yy - c[1]) ** 2 + (xx - c[0]) ** 2 <= r * r
+    rng = np.random.default_rng(0)
+    rgb = np.where(gt[..., None], [200, 40, 30], [90, 120, 200]).astype(np.float64)
+    rgb = np.clip(rgb + rng.normal(0, 3, rgb.shape), 0, 255).astype(np.uint8)
+    # the coarse mask: the disc at 1/s resolution (its pixel centres inside the circle)
+    m = n // s
+    yl, xl = np.mgrid[:m, :m]
+    low = ((yl + 0.5) * s - 0.5 - c[1]) ** 2 + ((xl + 0.5) * s - 0.5 - c[0]) ** 2 <= r * r
+    return rgb, gt, low
+
+
+def test_upsampled_mask_follows_the_colour_edge():
+    import cv2
+
+    rgb, gt, low = _disc_scene()
+    linear = cv2.resize(low.astype(np.float32), gt.shape[::-1], interpolation=cv2.INTER_LINEAR) >= 0.5
+    up = upsample_mask(rgb, low)
+    assert up.shape == gt.shape and up.dtype == bool
+    err_lin, err_up = (linear ^ gt).sum(), (up ^ gt).sum()
+    assert err_up < 0.5 * err_lin, (err_up, err_lin)
+    assert mask_iou(up, gt) > 0.995
+    # without a colour edge to follow, the staircase of the coarse pixels is smoothed, no more
+    flat = upsample_mask(np.full_like(rgb, 128), low)
+    moved = flat ^ linear
+    near = cv2.dilate(linear.astype(np.uint8), np.ones((3, 3), np.uint8)) != cv2.erode(
+        linear.astype(np.uint8), np.ones((3, 3), np.uint8))
+    assert moved.any() and not (moved & ~near).any() and (flat ^ gt).sum() <= err_lin
+    # already at full size: a copy
+    assert upsample_mask(rgb, gt) is not gt and (upsample_mask(rgb, gt) == gt).all()
+
+
+def test_guided_filter_is_the_identity_on_an_affine_function_of_the_guide():
+    rng = np.random.default_rng(1)
+    g = rng.uniform(0, 1, (40, 50, 3)).astype(np.float32)
+    src = 0.3 * g[..., 0] - 0.2 * g[..., 2] + 0.1
+    np.testing.assert_allclose(guided_filter(g, src, 3, 1e-6), src, atol=2e-3)
+    with pytest.raises(Exception, match="src"):
+        guided_filter(g, src[:, :10], 3, 1e-3)
+
+
+def test_label_board_labels_a_wide_frame_at_the_working_width(tiny_scene, monkeypatch):
+    """The tiny capture's frames at twice their size (each pixel 2 x 2, intrinsics scaled) labelled at
+    their own width: the work is done at 160 x 120, the masks come back at 320 x 240 and match the
+    ground truth as well as at the small size (test_board_method)."""
+    import cv2
+
+    import nerfpose.labeling.board_method as bm
+    from nerfpose.capture.board import load_board
+    from nerfpose.datasets.bop_io import load_mask, load_rgb, load_scene_camera
+
+    ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
+    cams = load_scene_camera(tiny_scene / "scene_camera.json")
+    imgs = {i: np.repeat(np.repeat(load_rgb(tiny_scene / "rgb" / f"{i:06d}.png"), 2, 0), 2, 1) for i in ids}
+    seen = {}
+
+    def spy(rgb, mask, **kw):
+        seen[len(seen)] = mask.copy()
+        return bm_upsample(rgb, mask, **kw)
+
+    bm_upsample = bm.upsample_mask
+    monkeypatch.setattr(bm, "upsample_mask", spy)
+    res = bm.label_board(imgs, ids, {i: scale_K(cams[i].K, 2.0) for i in ids}, {i: cams[i].cam_from_world for i in ids},
+                         load_board(tiny_scene / "board.yaml"), 320, 240, bm.BoardConfig(n_voxels=200_000, work_width=160))
+    assert len(seen) == len(ids) and all(m.shape == (120, 160) for m in seen.values())
+    ious = []
+    for k, i in enumerate(ids):
+        assert res.masks[i].shape == (240, 320) and res.masks[i].dtype == bool
+        back = cv2.resize(res.masks[i].astype(np.float32), (160, 120), interpolation=cv2.INTER_AREA) >= 0.5
+        assert mask_iou(back, seen[k]) > 0.97, i
+        assert 0.5 <= res.consistency[i] <= 1.0 and res.extra[i]["work_size"] == [160, 120]
+        gt = np.repeat(np.repeat(load_mask(tiny_scene / "gt_mask" / f"{i:06d}_000000.png"), 2, 0), 2, 1)
+        ious.append(mask_iou(res.masks[i], gt))
+    assert np.median(ious) > 0.85, ious

@@ -69,7 +69,7 @@ def guided_filter(guide: np.ndarray, src: np.ndarray, radius_px: int, eps: float
 
 
 def upsample_mask(rgb: np.ndarray, mask: np.ndarray, radius_px: int | None = None,
-                  eps: float = 1e-3) -> np.ndarray:
+                  eps: float = 3e-4) -> np.ndarray:
     """A mask made at a lower resolution, brought up to ``rgb``'s size along ``rgb``'s colour edges.
 
     The mask is resized bilinearly (pixel centres aligned); where that leaves a value strictly between
@@ -78,8 +78,17 @@ def upsample_mask(rgb: np.ndarray, mask: np.ndarray, radius_px: int | None = Non
 
     Args:
         rgb: (H, W, 3) uint8, the full-resolution frame. mask: (h, w) bool, h <= H, w <= W.
-        radius_px: the filter's half window at full resolution; default twice the scale factor.
-        eps: the filter's regulariser (colour in [0, 1]).
+        radius_px: the filter's half window at full resolution; default three times the scale factor
+            (three coarse pixels).
+        eps: the filter's regulariser (colour in [0, 1]; 3e-4 is a few times the variance of a few
+            grey levels of noise).
+
+    Measured (``label_quality.py --frames 24 --size 1920x1080``, seed 0, the board method at 640 px,
+    IoU median / p5 against the bilinear mask): box 0.9908 / 0.9756 -> 0.9956 / 0.9819, thin 0.9811 /
+    0.9752 -> 0.9886 / 0.9812 (radius 2x the scale, eps 1e-3: 0.9954 / 0.9810, 0.9872 / 0.9800).
+    Where the window holds no colour edge the filter is a box blur that rounds the coarse staircase
+    (a convex edge moves in by up to a coarse pixel); keeping the bilinear mask there instead was
+    tried and is no better (box: a shadow's 1-px tendril stays, box error max 21 -> 43 px).
     Returns:
         (H, W) bool.
     """
@@ -94,7 +103,7 @@ def upsample_mask(rgb: np.ndarray, mask: np.ndarray, radius_px: int | None = Non
     unsure = (soft > 0.0) & (soft < 1.0)
     if not unsure.any():
         return out
-    r = int(radius_px) if radius_px is not None else max(int(round(2.0 * W / mask.shape[1])), 1)
+    r = int(radius_px) if radius_px is not None else max(int(round(3.0 * W / mask.shape[1])), 1)
     ys, xs = np.nonzero(unsure)
     m = 2 * r + 1  # the filter reads r around the band, and the band is widened by r
     y0, y1 = max(int(ys.min()) - 2 * m, 0), min(int(ys.max()) + 2 * m + 1, H)

@@ -63,7 +63,7 @@ import numpy as np
 from nerfpose.capture.board import BoardSpec, board_image
 from nerfpose.errors import InputError
 from nerfpose.labeling.hull import HullGrid, HullProjector, carve, intersect_hulls, mask_iou, visual_hull
-from nerfpose.labeling.resample import resize_rgb, upsample_mask, working_size
+from nerfpose.labeling.resample import grow_to_colour_edges, resize_rgb, upsample_mask, working_size
 
 log = logging.getLogger(__name__)
 
@@ -251,6 +251,11 @@ class BoardConfig:
             3 px out); this one reaches past it. 40 frames x 15 rows, on the kept masks: boxes over
             2 px 5 -> 4 of 600 (box s1 f0 left-3 -> -0), IoU median 0.9909 -> 0.9910, p5 0.9731 ->
             0.9730; 855 pixels peeled in 229 frames, 86 % of them not the object's.
+        grow_px, grow_eps: after that, the outline grows out to the colour edge it stopped short of,
+            up to this far (px at 640 px width; 0: off), by a guided filter of the mask with this
+            regulariser (:func:`nerfpose.labeling.resample.grow_to_colour_edges`). 40 frames x 15
+            rows: IoU median 0.9910 -> 0.9922, p5 0.9730 -> 0.9755, min 0.9379 -> 0.9435, every row's
+            median up; 21 k pixels added, 83 % of them the object's; the same 4 boxes over 2 px.
     """
 
     px_per_mm: float = 4.0
@@ -329,6 +334,8 @@ class BoardConfig:
     wide_peel_inner_px: float = 8.0
     wide_peel_ratio: float = 0.35
     wide_peel_max_dist: float = 15.0
+    grow_px: float = 3.0
+    grow_eps: float = 1e-3
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1871,7 +1878,7 @@ def label_board(
     for im in im_ids:
         m = out_masks[im]
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
-        rgb_im = get(im) if m.any() and (cfg.wide_peel_layers > 0 or cfg.refine == "grabcut") else None
+        rgb_im = get(im) if m.any() and (cfg.wide_peel_layers > 0 or cfg.grow_px > 0 or cfg.refine == "grabcut") else None
         if cfg.wide_peel_layers > 0 and m.any():
             # a strip 2-3 px thick that the first peel's 2 px gap made its own reference
             m = out_masks[im] = _clean(
@@ -1879,6 +1886,10 @@ def label_board(
                                    cfg.wide_peel_inner_px * px_scale, wide_gap, cfg.wide_peel_ratio,
                                    cfg.wide_peel_max_dist, hue_weight=cfg.colour_peel_hue_weight),
                 cfg.min_component_px)
+        if cfg.grow_px > 0 and m.any():
+            # the outline out to the colour edge it stopped short of (never in)
+            m = out_masks[im] = grow_to_colour_edges(rgb_im, m, max(int(round(cfg.grow_px * px_scale)), 1),
+                                                     cfg.grow_eps)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 

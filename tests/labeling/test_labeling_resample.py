@@ -105,3 +105,28 @@ def test_label_board_labels_a_wide_frame_at_the_working_width(tiny_scene, monkey
         gt = np.repeat(np.repeat(load_mask(tiny_scene / "gt_mask" / f"{i:06d}_000000.png"), 2, 0), 2, 1)
         ious.append(mask_iou(res.masks[i], gt))
     assert np.median(ious) > 0.85, ious
+
+
+def test_grow_reaches_the_colour_edge_and_no_further():
+    from nerfpose.labeling.resample import grow_to_colour_edges
+
+    rng = np.random.default_rng(2)
+    obj = np.zeros((80, 90), bool)
+    obj[20:60, 25:70] = True
+    rgb = np.where(obj[..., None], [190, 50, 40], [60, 70, 180]).astype(np.float64)
+    rgb = np.clip(rgb + rng.normal(0, 3, rgb.shape), 0, 255).astype(np.uint8)
+    short = np.zeros_like(obj)
+    short[21:59, 26:69] = True  # 1 px short of every edge
+    grown = grow_to_colour_edges(rgb, short, 3)
+    assert (grown >= short).all()  # nothing removed
+    assert not (grown & ~obj).any() and (obj & ~grown).sum() <= 16  # up to the edge (a corner may round)
+    assert (grow_to_colour_edges(rgb, obj, 3) == obj).all()  # and not past it
+    two = np.zeros_like(obj)
+    two[22:58, 27:68] = True  # 2 px short: it moves out, never past the edge
+    g2 = grow_to_colour_edges(rgb, two, 3)
+    assert g2.sum() > two.sum() + 100 and not (g2 & ~obj).any()
+    # no colour edge to reach: a straight outline stays where it is
+    flat = np.full_like(rgb, 128)
+    np.testing.assert_array_equal(grow_to_colour_edges(flat, short, 3), short)
+    assert not grow_to_colour_edges(rgb, np.zeros_like(obj), 3).any()
+    np.testing.assert_array_equal(grow_to_colour_edges(rgb, short, 0), short)

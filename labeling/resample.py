@@ -7,7 +7,8 @@ nine times as much (52-71 s per frame against 6-8). Labeling at the working widt
 with a colour-guided filter (He, Sun and Tang, "Guided image filtering", ECCV 2010) puts the edge back
 on the full-resolution image's own edges: the filter output is locally an affine function of the
 image's colour, so the upsampled mask's 0.5 level follows the colour edge inside the band that the
-upsampling left unsure, and keeps the coarse mask elsewhere.
+upsampling left unsure (where that band crosses no colour edge, the staircase of the coarse pixels is
+smoothed), and keeps the coarse mask elsewhere.
 """
 
 from __future__ import annotations
@@ -77,19 +78,19 @@ def upsample_mask(rgb: np.ndarray, mask: np.ndarray, radius_px: int | None = Non
     0 and 1 (the band a coarse pixel's edge can lie in), and within ``radius_px`` of it, the guided
     filter of the resized mask by ``rgb`` decides (>= 0.5); elsewhere the resized mask does.
 
-    Args:
-        rgb: (H, W, 3) uint8, the full-resolution frame. mask: (h, w) bool, h <= H, w <= W.
-        radius_px: the filter's half window at full resolution; default three times the scale factor
-            (three coarse pixels).
-        eps: the filter's regulariser (colour in [0, 1]; 3e-4 is a few times the variance of a few
-            grey levels of noise).
-
     Measured (``label_quality.py --frames 24 --size 1920x1080``, seed 0, the board method at 640 px,
     IoU median / p5 against the bilinear mask): box 0.9908 / 0.9756 -> 0.9956 / 0.9819, thin 0.9811 /
     0.9752 -> 0.9886 / 0.9812 (radius 2x the scale, eps 1e-3: 0.9954 / 0.9810, 0.9872 / 0.9800).
     Where the window holds no colour edge the filter is a box blur that rounds the coarse staircase
     (a convex edge moves in by up to a coarse pixel); keeping the bilinear mask there instead was
     tried and is no better (box: a shadow's 1-px tendril stays, box error max 21 -> 43 px).
+
+    Args:
+        rgb: (H, W, 3) uint8, the full-resolution frame. mask: (h, w) bool, h <= H, w <= W.
+        radius_px: the filter's half window at full resolution; default three times the scale factor
+            (three coarse pixels).
+        eps: the filter's regulariser (colour in [0, 1]; 3e-4 is a few times the variance of a few
+            grey levels of noise).
     Returns:
         (H, W) bool.
     """

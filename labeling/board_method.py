@@ -419,7 +419,7 @@ class Photometry:
 
 
 def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_samples: int = 30000,
-                   iters: int = 6, seed: int = 0, saturation: float | None = 250.0) -> Photometry | None:
+                   iters: int = 6, seed: int = 0, saturation: float | None = 254.0) -> Photometry | None:
     """Robust fit of :class:`Photometry` on the ``usable`` (H, W) bool pixels (the sheet, away from
     pattern edges). Returns None when too few pixels (or no contrast) remain.
 
@@ -427,7 +427,11 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
     enough of both print tones remain: where the paper clips, the model's white (A + C) is held at the
     clip level, and with a light that brightens part of the sheet (the black print there at 68
     against 55 elsewhere, the paper clipped) the fit then bends the offsets C to fit it, so that the
-    black print under the highlight looked different by 40 grey levels.
+    black print under the highlight looked different by 40 grey levels. The threshold is the clip
+    itself (254: 255 less a level), not a margin below it: lit paper at 252 +- 3 has most samples
+    at 250 or more, and leaving those out left the paper in the object's shadow as the white (box s3
+    f23: fitted 129 against 252 observed; 19 of 800 frames of seeds 0-3 fitted more than 10 levels
+    below the observed white at 250, none at 254).
     """
     H, W = usable.shape
     if saturation is not None:

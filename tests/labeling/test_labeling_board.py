@@ -1041,3 +1041,30 @@ def test_colour_peel_tells_a_navy_tip_from_the_print_in_shadow_by_hue():
     assert peel_colour_strips(img, mask, layers=5, hue_weight=0.0)[navy].mean() < 0.5
     kept = peel_colour_strips(img, mask, layers=5, hue_weight=BoardConfig().colour_peel_hue_weight)
     assert kept[mask].all()
+
+
+def test_photometric_fit_of_paper_just_below_the_clip():
+    """Lit paper at 252 +- 2.7 (a bright exposure: most of it has a channel >= 250, little of it
+    clips), with the object's shadow on a third of the sheet: the fitted white is the lit paper's.
+    Leaving out every sample from 250 up (the old threshold) left the shadowed paper as the white
+    (box s3 f23: fitted 129 against 252 observed, 93 % of the lit print DIFFERENT)."""
+    import cv2
+
+    from nerfpose.labeling.board_method import fit_photometry
+
+    refl, cov, _, _ = _flat_board_frame(5)
+    H, W = refl.shape
+    img = np.repeat((60.0 + 192.0 * refl)[..., None], 3, axis=-1)  # black 60, white 252
+    shadow = _box(refl.shape, 40, 200, 150, 260)
+    img[shadow] *= 0.55
+    noise = np.random.default_rng(5).normal(0.0, 2.7, img.shape)
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    k3 = np.ones((3, 3), np.uint8)
+    flat = (cv2.erode((cov > 0.999).astype(np.uint8), k3) > 0) \
+        & (cv2.dilate(refl, k3) - cv2.erode(refl, k3) < 0.05)
+    A, C = fit_photometry(rgb, refl, flat).maps(W, H)
+    white = flat & ~shadow & (refl > 0.99)
+    assert abs(np.median((A + C)[white]) - 252.0) < 3.0
+    assert abs(np.median(C[flat & ~shadow & (refl < 0.01)]) - 60.0) < 3.0
+    A0, C0 = fit_photometry(rgb, refl, flat, saturation=250.0).maps(W, H)
+    assert np.median((A0 + C0)[white]) < 240.0  # the old threshold: the shadow taken for the white

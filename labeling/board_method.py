@@ -37,7 +37,9 @@ and the lit board the band did not reach by trims from the new outline (:func:`r
 thin spurs that the trim leaves of the hull's overshoot go (:func:`drop_spurs`); the outline pixels
 that are, pixel by pixel, the lit board or the paper in shadow are peeled (:func:`peel_board_outline`;
 the windowed shadow test fails next to the object), on the print tones the object does not pass for
-(:func:`object_print_likeness`), and the outline pixels the object covers less than half go
+(:func:`object_print_likeness`), and, on the tones it does pass for in shadow, those that are the
+print in shadow, neutral and unlike the object's mean colour inside them (:func:`peel_unlike_shadow`),
+and the outline pixels the object covers less than half go
 (:func:`refine_edge_coverage`). Where the
 mask lies over what is not modelled (walls, far table: no view can carve the hull there), GrabCut
 decides by colour (:func:`refine_off_model`). Last, the masks vote on each other: each is cut to the
@@ -178,6 +180,17 @@ class BoardConfig:
             :func:`object_shadow_like`); else on the paper only (a dark surface over the black print
             is what its shadow looks like: peeled there too, dark s1 p5 IoU 0.9641 -> 0.9589, box s2
             0.9835 -> 0.9763; blob s0 box max 5 -> 3 px).
+        unlike_shadow_px: where that gate (or ``tone_gate_fraction``) keeps the shadow test off a print
+            tone, the outline pixels that are that tone in shadow, neutral (hue within
+            ``unlike_shadow_hue`` grey levels) and unlike the mean colour of the object inside them
+            within ``unlike_shadow_radius_px`` (by more than ``unlike_shadow_sigmas`` noise sigmas
+            summed over channels) are peeled all the same, up to this many layers (see
+            :func:`peel_unlike_shadow`; 0: off): the strip of shadowed black print a dark object or a
+            box's shaded face stands in. 40 frames x 5 objects, held-out seeds 3-4: boxes over 2 px 16
+            -> 11 of 400 (box s4 4 -> 2, dark s4 4 -> 2, box s3 1 -> 0; max 12 -> 10), IoU median
+            0.9931 -> 0.9932, p5 0.9718 -> 0.9736 (box s4 0.9715 -> 0.9786, box s3 0.9777 -> 0.9869);
+            seeds 0-2 (the tuned rows): median 0.9922 -> 0.9923, p5 0.9759 -> 0.9755, the same 4 over.
+            6 layers: box s4 p5 0.9813 and 1 over, dark s4 none over, not measured on the rest.
         tone_gate_fraction: the retrim and the peel leave alone a print tone that more than this
             fraction of the object's surface passes for (deep inside the hull's silhouettes, see
             :func:`object_print_likeness`): as the lit print (retrim, the peel's lit test), as a
@@ -308,6 +321,10 @@ class BoardConfig:
     retrim_passes: int = 3
     peel_px: int = 3
     peel_dark_print: bool = True
+    unlike_shadow_px: int = 3
+    unlike_shadow_radius_px: float = 6.0
+    unlike_shadow_hue: float = 10.0
+    unlike_shadow_sigmas: float = 2.5
     tone_gate_fraction: float = 0.005
     colour_gate: bool = True
     colour_gate_bin: int = 16
@@ -1470,6 +1487,68 @@ def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: n
     return m, peeled
 
 
+def peel_unlike_shadow(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: np.ndarray, sigma: np.ndarray,
+                       shadow_level: float, gated: np.ndarray, cfg: BoardConfig, layers: int = 3,
+                       radius_px: float = 6.0, depth_px: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """``mask`` (H, W) bool less its outline layers (up to ``layers``) that are the print in shadow where
+    :func:`peel_board_outline` does not test for it (``gated`` (H, W) bool; :func:`label_board`: all
+    but the sheet's interior on the tones that peel tests in shadow, so the print tones the object
+    passes for in shadow), when they are also unlike the object beside them; and the peeled pixels.
+
+    The tone gate is right on the whole (a dark surface over the black print is what its shadow looks
+    like) but leaves the strip of shadowed print the object stands in: 3-7 px below a dark blob or a
+    box whose shaded face passes for the black print in shadow, which the colour peel cannot take
+    either once it is thicker than its reference gap (dark s4 f7, f8, f17, f18 bottom +3..+4; box s4
+    f39 bottom +7). An outline pixel (a 4-neighbour outside the mask) goes when
+    - it is the board darkened to the frame's shadow level (``shadow_level`` grey levels, as a factor
+      of the gain ``A`` (H, W, 3)): every channel within :func:`peel_board_outline`'s tolerance of
+      ``s * pred`` (``pred`` (H, W, 3) the lit board), and neutral as the print is (the hue of the
+      difference, :func:`_hue_sum3` / 3, at most ``cfg.unlike_shadow_hue`` grey levels: navy dots on
+      a box are as dark as the shadowed print but not as grey);
+    - and the mean colour of the mask's pixels at least ``depth_px`` + 1 inside the outline within
+      ``radius_px`` differs from it, in the sum over channels, by more than
+      ``cfg.unlike_shadow_sigmas`` times the sum of the noise sigmas ``sigma`` (3,) and by more than
+      twice its own difference from the shadow prediction (the mean, not the nearest colour: the
+      nearest of a dark surface's noisy pixels is as close to the shadow as the shadow is).
+    ``rgb`` (H, W, 3) uint8.
+    """
+    import cv2
+
+    peeled = np.zeros(mask.shape, bool)
+    if layers <= 0 or shadow_level is None or not mask.any():
+        return mask, peeled
+    img = rgb.astype(np.float32)
+    sig = np.asarray(sigma, np.float32)[None, None, :]
+    s_exp = float(shadow_level) / np.maximum(A.mean(-1), 1e-6)
+    d = img - s_exp[..., None] * pred
+    e = np.abs(d)
+    r_s = e.sum(-1)
+    ok = (np.all(e <= cfg.diff_rel * 0.8 * s_exp[..., None] * A + 3.0 * sig, axis=-1)
+          & (_hue_sum3(d) / 3.0 <= cfg.unlike_shadow_hue) & gated)
+    if not ok.any():
+        return mask, peeled
+    noise = cfg.unlike_shadow_sigmas * float(np.sum(sigma))
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    r = int(radius_px)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2).astype(np.float32)
+    k_deep = np.ones((2 * depth_px + 1,) * 2, np.uint8)
+    m = mask.copy()
+    for _ in range(int(layers)):
+        cand = m & ok & (cv2.dilate((~m).astype(np.uint8), cross) > 0)
+        if not cand.any():
+            break
+        deep = cv2.erode(m.astype(np.uint8), k_deep) > 0
+        w = cv2.filter2D(deep.astype(np.float32), -1, disc, borderType=cv2.BORDER_CONSTANT)
+        total = cv2.filter2D(img * deep[..., None], -1, disc, borderType=cv2.BORDER_CONSTANT)
+        contrast = np.abs(img - total / np.maximum(w, 1e-6)[..., None]).sum(-1)
+        drop = cand & (w > 0.5) & (contrast > noise) & (contrast > 2.0 * r_s)
+        if not drop.any():
+            break
+        m &= ~drop
+        peeled |= drop
+    return m, peeled
+
+
 def peel_colour_strips(rgb: np.ndarray, mask: np.ndarray, layers: int = 5, radius_px: float = 4.0,
                        inner_px: float = 6.0, gap_px: int = 2, ratio: float = 0.5,
                        max_dist: float = 20.0, alien: np.ndarray | None = None,
@@ -1816,6 +1895,12 @@ def label_board(
                 m, peeled = peel_board_outline(rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im),
                                                inner & use_lit, cfg, int(round(cfg.peel_px * px_scale)),
                                                inner & use_shadow)
+                if cfg.unlike_shadow_px > 0 and m.any():
+                    m, peeled2 = peel_unlike_shadow(
+                        rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im), ~(inner & use_shadow), cfg,
+                        int(round(cfg.unlike_shadow_px * px_scale)), cfg.unlike_shadow_radius_px * px_scale,
+                        max(int(round(2 * px_scale)), 1))
+                    peeled |= peeled2
                 m = _clean(m, cfg.min_component_px)
                 cov_board = cov_board | peeled
             if cfg.edge_coverage:

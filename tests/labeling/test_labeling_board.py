@@ -677,6 +677,50 @@ def test_peel_removes_the_shadowed_paper_along_the_contact():
     assert np.array_equal(same, mask) and not none.any()
 
 
+
+def test_unlike_shadow_peel_takes_the_shadowed_print_a_dark_object_stands_in():
+    """A dark object (grey 20) over the black print (lit 58, at the shadow level 31) with a 4 px strip
+    of the print in shadow below it, in the mask, on a tone the peel's own shadow test may not use
+    (gated). The strip goes: it is the shadowed print, neutral, and unlike the object's mean inside.
+    What stays: the object; a strip of the same brightness in navy (not neutral); a strip below a
+    part of the object as grey as the shadowed print (not unlike it); the strip off the gated tone
+    (``gated`` False); nothing goes without a shadow level or with the peel off."""
+    from nerfpose.labeling.board_method import BoardConfig, peel_unlike_shadow
+
+    shape = (70, 120)
+    rng = np.random.default_rng(0)
+    A = np.full(shape + (3,), 200.0, np.float32)
+    C = np.full(shape + (3,), 58.0, np.float32)
+    pred = C.copy()  # the black print everywhere (reflectance 0)
+    level = 0.535 * 200.0  # shadow factor 0.535: the print in shadow at 31
+    s = level / 200.0
+    img = pred.copy()
+    obj = _box(shape, 10, 40, 5, 115)
+    img[obj] = 20.0
+    img[20:40, 55:90] = 31.0  # a part of the object as grey as the shadowed print
+    strip = _box(shape, 40, 44, 5, 115)
+    img[strip] = s * pred[strip]
+    img[40:44, 30:50] = (24.0, 28.0, 42.0)  # navy: as dark, not neutral
+    img = np.clip(img + rng.normal(0, 1.5, img.shape), 0, 255).astype(np.uint8)
+    mask = obj | strip
+    gated = np.ones(shape, bool)
+    gated[:, 95:] = False
+    cfg = BoardConfig()
+    sigma = np.full(3, 1.5)
+    out, peeled = peel_unlike_shadow(img, mask, pred, A, sigma, level, gated, cfg, 4)
+    gone = np.zeros(shape, bool)
+    gone[40:44, 8:28] = True
+    # the shadowed print: gone (its outer rows all, its row against the object, compared with a mean
+    # it is itself half of at first, but for a few noisy pixels)
+    assert not out[42:44][gone[42:44]].any() and peeled[42:44][gone[42:44]].all()
+    assert out[gone].mean() < 0.15
+    assert out[obj].all()  # the object stays, its grey part too
+    assert out[40:44, 32:48].all()  # navy: not neutral
+    assert out[40:44, 62:83].all()  # below the grey part: not unlike the object there
+    assert out[40:44, 97:113].all()  # off the gated tone
+    assert np.array_equal(peel_unlike_shadow(img, mask, pred, A, sigma, None, gated, cfg, 4)[0], mask)
+    assert np.array_equal(peel_unlike_shadow(img, mask, pred, A, sigma, level, gated, cfg, 0)[0], mask)
+
 def test_object_print_likeness_per_tone_from_the_deep_interior():
     """A cream object that passes for the lit paper over 0.6 of its deep interior on the
     paper, for nothing on the black print; the pixels near the outline do not count."""

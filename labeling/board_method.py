@@ -1433,6 +1433,12 @@ def retrim_explained(mask: np.ndarray, explained: np.ndarray, band_px: float | N
     return m
 
 
+def _shadow_tolerance(s: np.ndarray, A: np.ndarray, sig: np.ndarray, cfg: BoardConfig) -> np.ndarray:
+    """Per-channel tolerance (H, W, 3) of a pixel against the board darkened by the factor ``s`` (H, W):
+    ``cfg.diff_rel`` of the darkened contrast, less a fifth, plus 3 noise sigmas ``sig`` (1, 1, 3)."""
+    return cfg.diff_rel * 0.8 * s[..., None] * A + 3.0 * sig
+
+
 def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: np.ndarray, sigma: np.ndarray,
                        shadow_level: float | None, usable: np.ndarray, cfg: BoardConfig, layers: int = 3,
                        usable_shadow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -1471,7 +1477,7 @@ def peel_board_outline(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: n
         s_exp = float(shadow_level) / np.maximum(A.mean(-1), 1e-6)
         s_px = (img * pred).sum(-1) / np.maximum((pred * pred).sum(-1), 1e-6)
         e = np.abs(img - s_px[..., None] * pred)
-        shadow = np.all(e <= cfg.diff_rel * 0.8 * s_px[..., None] * A + 3.0 * sig, axis=-1)
+        shadow = np.all(e <= _shadow_tolerance(s_px, A, sig, cfg), axis=-1)
         shadow &= np.abs(s_px - s_exp) <= 0.1 * s_exp
         ok |= shadow & usable_shadow
     if not ok.any():
@@ -1525,7 +1531,7 @@ def peel_unlike_shadow(rgb: np.ndarray, mask: np.ndarray, pred: np.ndarray, A: n
     d = img - s_exp[..., None] * pred
     e = np.abs(d)
     r_s = e.sum(-1)
-    ok = (np.all(e <= cfg.diff_rel * 0.8 * s_exp[..., None] * A + 3.0 * sig, axis=-1)
+    ok = (np.all(e <= _shadow_tolerance(s_exp, A, sig, cfg), axis=-1)
           & (_hue_sum3(d) / 3.0 <= cfg.unlike_shadow_hue) & gated)
     if not ok.any():
         return mask, peeled
@@ -1894,12 +1900,13 @@ def label_board(
                 use_shadow = np.where(light, tone_ok_shadow[1], tone_ok_shadow[0])
                 if alien is not None:
                     use_lit, use_shadow = use_lit | alien, use_shadow | alien
+                shadow_tested = inner & use_shadow
                 m, peeled = peel_board_outline(rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im),
                                                inner & use_lit, cfg, int(round(cfg.peel_px * px_scale)),
-                                               inner & use_shadow)
+                                               shadow_tested)
                 if cfg.unlike_shadow_px > 0 and m.any():
                     m, peeled2 = peel_unlike_shadow(
-                        rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im), ~(inner & use_shadow), cfg,
+                        rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im), ~shadow_tested, cfg,
                         int(round(cfg.unlike_shadow_px * px_scale)), cfg.unlike_shadow_radius_px * px_scale,
                         max(int(round(2 * px_scale)), 1))
                     peeled |= peeled2

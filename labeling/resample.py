@@ -70,6 +70,15 @@ def guided_filter(guide: np.ndarray, src: np.ndarray, radius_px: int, eps: float
     return (_box(A, radius_px) * g).sum(-1) + _box(B, radius_px)
 
 
+def _crop_around(mask: np.ndarray, margin: int) -> tuple[slice, slice]:
+    """The (rows, cols) slices of ``mask``'s (H, W) bool (not empty) bounding box widened by ``margin``
+    px each way, clipped to the image."""
+    H, W = mask.shape
+    ys, xs = np.nonzero(mask)
+    return (slice(max(int(ys.min()) - margin, 0), min(int(ys.max()) + margin + 1, H)),
+            slice(max(int(xs.min()) - margin, 0), min(int(xs.max()) + margin + 1, W)))
+
+
 def upsample_mask(rgb: np.ndarray, mask: np.ndarray, radius_px: int | None = None,
                   eps: float = 3e-4) -> np.ndarray:
     """A mask made at a lower resolution, brought up to ``rgb``'s size along ``rgb``'s colour edges.
@@ -106,11 +115,8 @@ def upsample_mask(rgb: np.ndarray, mask: np.ndarray, radius_px: int | None = Non
     if not unsure.any():
         return out
     r = int(radius_px) if radius_px is not None else max(int(round(3.0 * W / mask.shape[1])), 1)
-    ys, xs = np.nonzero(unsure)
     m = 2 * r + 1  # the filter reads r around the band, and the band is widened by r
-    y0, y1 = max(int(ys.min()) - 2 * m, 0), min(int(ys.max()) + 2 * m + 1, H)
-    x0, x1 = max(int(xs.min()) - 2 * m, 0), min(int(xs.max()) + 2 * m + 1, W)
-    crop = (slice(y0, y1), slice(x0, x1))
+    crop = _crop_around(unsure, 2 * m)
     q = guided_filter(rgb[crop].astype(np.float32) / 255.0, soft[crop], r, eps)
     near = cv2.dilate(unsure[crop].astype(np.uint8), np.ones((m, m), np.uint8)) > 0
     sub = out[crop]
@@ -142,13 +148,9 @@ def grow_to_colour_edges(rgb: np.ndarray, mask: np.ndarray, radius_px: int, eps:
     out = mask.astype(bool, copy=True)
     if radius_px < 1 or not out.any():
         return out
-    H, W = out.shape
-    ys, xs = np.nonzero(out)
-    mg = 4 * radius_px + 4
-    y0, y1 = max(int(ys.min()) - mg, 0), min(int(ys.max()) + mg + 1, H)
-    x0, x1 = max(int(xs.min()) - mg, 0), min(int(xs.max()) + mg + 1, W)
-    sub = out[y0:y1, x0:x1]
-    q = guided_filter(rgb[y0:y1, x0:x1].astype(np.float32) / 255.0, sub.astype(np.float32), radius_px, eps)
+    crop = _crop_around(out, 4 * radius_px + 4)
+    sub = out[crop]
+    q = guided_filter(rgb[crop].astype(np.float32) / 255.0, sub.astype(np.float32), radius_px, eps)
     k = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
     near = (cv2.dilate(sub.astype(np.uint8), k) > 0) & ~sub
     sub[near & (q >= 0.5)] = True

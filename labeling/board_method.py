@@ -13,7 +13,9 @@ is classified (:func:`classify_pixels`) as
 * ``DIFFERENT``: neither: the object (or anything else above the board);
 * ``AMBIGUOUS``: explained only as a shadow on uniform print at the frame's shadow level (measured
   where a shadow reproduces the print, or taken from the neighbouring frames where too little of it is
-  seen: :func:`shadow_priors`), which a dark surface over a black square also is; decided by the plane
+  seen: :func:`shadow_priors`) and in the shadows' hue over a window (a shadow darkens every channel
+  alike: a cream surface on the paper in shadow is yellower), which a dark surface over a black square
+  also is; decided by the plane
   prediction from other views, where a first hull does not hide the plane in them (a shadow lies on
   the plane, the object does not). What that does not refute stays weak evidence of board: it carves
   only where many views agree.
@@ -95,6 +97,15 @@ class BoardConfig:
         chroma_rel: a lit-board match is refused where the residual's hue departs from neutral by
             more than this fraction of the contrast, over a window (see :func:`tinted`; 0: off).
         chroma_sigmas: ... or by more than this many robust spreads of the board's own window means.
+        shadow_chroma: the same test for the shadows on uniform print (white paper, black squares):
+            a match is refused where the window mean of the residual to the darkened prediction
+            departs in hue from the frame's shadow-like pixels' median (their own light's colour) by
+            more than ``chroma_rel`` of the darkened contrast or ``chroma_sigmas`` of their spread (a
+            cream base over the paper in its own shadow, 10-15 grey levels short in blue, is not the
+            paper in shadow; see :func:`tinted`). The spread is measured over those pixels, so a
+            surface that covers most of them is not told apart. 40 frames x 25 rows (seeds 0-4): the
+            mug's IoU median +0.0013..+0.0081 per row (thin s3 0.9769 -> 0.9849), all 1000 frames'
+            boxes over 2 px 12 -> 10; cylinder rows' medians -0.0001..-0.0007.
         edge_tolerance_px: the lit board's prediction tolerates a pose error of this many pixels at
             the print's edges (<= 0.5: :func:`reflectance_envelope`; larger: the 3 x 3 min / max).
         shadow_edges: also explain as board the pixels along a shadow's outline, between the lit
@@ -284,6 +295,7 @@ class BoardConfig:
     shadow_edges: bool = True
     chroma_rel: float = 0.03
     chroma_sigmas: float = 4.0
+    shadow_chroma: bool = True
     edge_tolerance_px: float = 0.5
     max_height_mm: float | None = None
     footprint_margin_mm: float = 0.0
@@ -506,7 +518,8 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
 
 
 def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma: np.ndarray,
-           cfg: BoardConfig, lit: np.ndarray | None = None, refl: np.ndarray | None = None) -> np.ndarray:
+           cfg: BoardConfig, lit: np.ndarray | None = None, refl: np.ndarray | None = None,
+           centred: bool = False) -> np.ndarray:
     """Pixels (H, W) bool whose colour departs from the lit board's in hue, consistently over a
     ``cfg.shadow_window`` window: the print is neutral, so the residual to the prediction of a lit
     board pixel is about the same in every channel (exposure and shading errors are common to them),
@@ -520,6 +533,9 @@ def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma
             window means (the object's own colours next to the board would tint it).
         refl: (H, W) the predicted reflectance: the spread is then measured separately on dark and
             on bright print.
+        centred: the hue is measured from the median window mean over the ``lit`` pixels (per tone)
+            rather than from neutral: for a shadow, lit by a light of another colour than the one
+            the photometric fit saw.
     Returns:
         where the window's mean residual, less its channel mean, exceeds ``cfg.chroma_rel`` of the
         black-to-white contrast in some channel, or ``cfg.chroma_sigmas`` times the robust spread of
@@ -550,6 +566,8 @@ def tinted(img: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, sigma
             if len(sample) >= 50:
                 med = np.median(sample, axis=0)
                 f = cfg.chroma_sigmas * 1.4826 * np.median(np.abs(sample - med), axis=0)
+                if centred:
+                    dm[tone] -= med
             else:
                 f = 2.0 * np.asarray(sigma, np.float32)
             floor[tone] = f
@@ -683,6 +701,14 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
     strong = shadow_like & textured  # the shadow reproduces the print's pattern: strong evidence
     weak = shadow_like & white & ~textured
     dark_on_black = inner & ~lit & black & (s_hat <= s_hi) & px_ok
+    if cfg.shadow_chroma and cfg.chroma_rel > 0 and (weak | dark_on_black).any():
+        # a shadow darkens every channel alike: a surface that matches the print in shadow in every
+        # channel but departs from it in hue over the window (a cream base on the paper in its own
+        # shadow) is not one
+        off = tinted(img, sh * lo, sh * hi, np.maximum(sh, 1e-3) * A, ph.sigma, cfg, strong | weak | dark_on_black,
+                     cv2.blur(refl, ksz), centred=True)
+        weak = weak & ~off
+        dark_on_black = dark_on_black & ~off
     # Shadows on uniform print (white paper, black squares): only where the darkening matches this
     # frame's shadow level, measured where a shadow reproduces the pattern (the shadowed board is lit
     # by the ambient light alone, so s * A is about constant). A surface that merely looks like the

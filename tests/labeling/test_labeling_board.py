@@ -162,6 +162,38 @@ def test_shadow_level_separates_shadows_from_board_like_surfaces():
     assert (cls[white] == DIFFERENT).mean() > 0.9
 
 
+def test_shadow_hue_tells_a_cream_surface_from_the_paper_in_shadow():
+    """A cream surface over white paper, as dark as the paper in the frame's shadow and within the
+    shadow's tolerance in every channel but yellower (blue 10 % short), passes for the paper in shadow
+    without the shadow's hue test and not with it; the shadow stays board, also when its light is
+    bluer than the lit board's (the hue is measured from the shadows' own) (thin s4 f18: the mug's
+    base over the paper in its own shadow)."""
+    import cv2
+
+    from nerfpose.labeling.board_method import AMBIGUOUS, BOARD, DIFFERENT, BoardConfig, classify_pixels
+
+    refl, cov, pred, noise = _flat_board_frame()
+    shadow = _box(refl.shape, 40, 200, 30, 150)  # over squares and their edges (sets the frame's level)
+    cream = _box(refl.shape, 80, 160, 190, 270)
+    white = cream & (cv2.erode(refl, np.ones((9, 9), np.uint8)) > 0.99)  # uniform paper (no print nearby)
+    white[:84] = white[156:] = False
+    assert white.sum() > 200
+    inside = cv2.erode(shadow.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    rest = _board_away_from(cov, cream | shadow)
+    for light in ([1.0, 1.0, 1.0], [0.96, 1.0, 1.05]):
+        img = pred.copy()
+        img[shadow] *= 0.6 * np.array(light)
+        img[cream] *= 0.6 * np.array([1.03, 1.0, 0.90])
+        rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+        off, info = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=False))
+        on, _ = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=True))
+        assert info["shadow_level"] is not None
+        assert np.isin(off[white], (BOARD, AMBIGUOUS)).mean() > 0.9
+        assert (on[white] == DIFFERENT).mean() > 0.9
+        assert np.isin(on[inside], (BOARD, AMBIGUOUS)).mean() > 0.97
+        assert (on[rest] == BOARD).mean() > 0.97
+
+
 def test_refine_off_model_cuts_a_bulge_against_the_wall():
     """Mask pixels over what is not modelled are decided by colour: the wall-coloured bulge goes, the
     object's own pixels stay; a mask checked everywhere is returned unchanged."""

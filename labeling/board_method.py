@@ -103,7 +103,10 @@ class BoardConfig:
             more than ``chroma_rel`` of the darkened contrast or ``chroma_sigmas`` of their spread (a
             cream base over the paper in its own shadow, 10-15 grey levels short in blue, is not the
             paper in shadow; see :func:`tinted`). The spread is measured over those pixels, so a
-            surface that covers most of them is not told apart. 40 frames x 25 rows (seeds 0-4): the
+            surface that covers most of them is not told apart. Whether the object passes for a
+            shadow (``weak_trim_max_fraction``, ``tone_gate_fraction``) is still measured without it:
+            the per-pixel shadow tests those gates protect have no hue term (cylinder s3 with the
+            gates measured with it: the top's white ring trimmed at any depth, f5 IoU 0.9935 -> 0.9445). 40 frames x 25 rows (seeds 0-4): the
             mug's IoU median +0.0013..+0.0081 per row (thin s3 0.9769 -> 0.9849), all 1000 frames'
             boxes over 2 px 12 -> 10; cylinder rows' medians -0.0001..-0.0007.
         edge_tolerance_px: the lit board's prediction tolerates a pose error of this many pixels at
@@ -707,8 +710,11 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
         # shadow) is not one
         off = tinted(img, sh * lo, sh * hi, np.maximum(sh, 1e-3) * A, ph.sigma, cfg, strong | weak | dark_on_black,
                      cv2.blur(refl, ksz), centred=True)
+        refused = (weak | dark_on_black) & off
         weak = weak & ~off
         dark_on_black = dark_on_black & ~off
+    else:
+        refused = None
     # Shadows on uniform print (white paper, black squares): only where the darkening matches this
     # frame's shadow level, measured where a shadow reproduces the pattern (the shadowed board is lit
     # by the ambient light alone, so s * A is about constant). A surface that merely looks like the
@@ -766,6 +772,12 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
         maps["print_dark"] = flat & (refl < 0.5)
         maps["print_light"] = flat & (refl >= 0.5)
         maps["explained"] = board & (lit | shadow)
+        # about AMBIGUOUS but for the shadows' hue test (for the gates that protect the per-pixel shadow
+        # tests, which have no hue term: label_board)
+        any_hue = cls == AMBIGUOUS
+        if refused is not None and level_from is not None:
+            any_hue = any_hue | (refused & level_ok & ~lit)
+        maps["ambiguous_any_hue"] = any_hue
         maps["shadow_level"] = s_level  # (for peel_board_outline; None: not measured)
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
                  "board_px": int(inner.sum()), "shadow_px": int(shadow.sum()),
@@ -1762,6 +1774,7 @@ def label_board(
     tones: dict[int, tuple] = {}  # the print's dark and light tones away from its edges
     sheet0: dict[int, np.ndarray] = {}  # the sheet (without the table)
     outline: dict[int, np.ndarray] = {}  # the pixels on the sheet's outline
+    ambig_any_hue: dict[int, np.ndarray | None] = {}  # AMBIGUOUS but for the shadows' hue test
     for im in wrap(im_ids, desc="board prediction"):
         rgb = get(im)
         refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
@@ -1773,6 +1786,7 @@ def label_board(
         shadow_level[im] = maps.pop("shadow_level", None)
         tones[im] = (maps.get("print_dark"), maps.get("print_light"))
         print_maps[im] = maps if cfg.open_holes and maps else None
+        ambig_any_hue[im] = maps.get("ambiguous_any_hue")
         sheets[im] = cov > 0.999
         sheet0[im] = sheets[im].copy()
         outline[im] = (cov > 1e-3) & ~sheets[im]
@@ -1789,7 +1803,11 @@ def label_board(
         shadow_level[im] = maps.pop("shadow_level", None)
         tones[im] = (maps.get("print_dark"), maps.get("print_light"))
         print_maps[im] = maps if cfg.open_holes and maps else None
+        ambig_any_hue[im] = maps.get("ambiguous_any_hue")
     ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
+    # whether the object passes for a shadow (the gates below) is asked of the per-pixel shadow tests,
+    # which have no hue term: without the shadows' hue test
+    gate_ambig = {im: ambig[im] if ambig_any_hue.get(im) is None else ambig_any_hue[im] for im in im_ids}
     for im in im_ids:
         classes[im][ambig[im]] = BOARD
     if cfg.table:
@@ -1828,7 +1846,7 @@ def label_board(
         excl = {im: cv2.dilate(proj1.mask(Ks[im], cam_from_board[im], width, height).astype(np.uint8), k5) > 0
                 for im in im_ids}
         # (the silhouettes are dilated by 2 px; deeper than two trim bands, the pixels are the object's)
-        shadow_like = object_shadow_like(excl, ambig, sheets,
+        shadow_like = object_shadow_like(excl, gate_ambig, sheets,
                                          2.0 * (cfg.trim_band_px or 6.0) * px_scale + 2.0)
         fit_px = {im: (classes[im] == BOARD) & ~ambig[im] for im in im_ids}
         res_t = table_classes(get, im_ids, Ks, cam_from_board, spec, width, height, sheets, None, cfg, wrap,
@@ -1868,7 +1886,7 @@ def label_board(
     # where it does, the retrim and the peel leave that tone alone (a cream mug on the paper)
     deep_px = 2.0 * (cfg.trim_band_px or 6.0) * px_scale + 2.0
     looks_lit = object_print_likeness(sil, tones, explained, deep_px) if explained else (0.0, 0.0)
-    looks_shadow = object_print_likeness(sil, tones, ambig, deep_px)
+    looks_shadow = object_print_likeness(sil, tones, gate_ambig, deep_px)
     tone_ok_lit = [f <= cfg.tone_gate_fraction for f in looks_lit]
     tone_ok_shadow = [looks_shadow[0] <= cfg.tone_gate_fraction and no_shadow_like and cfg.peel_dark_print,
                       looks_shadow[1] <= cfg.tone_gate_fraction]

@@ -186,10 +186,14 @@ def test_shadow_hue_tells_a_cream_surface_from_the_paper_in_shadow():
         img[cream] *= 0.6 * np.array([1.03, 1.0, 0.90])
         rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
         off, info = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=False))
-        on, _ = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=True))
+        maps = {}
+        on, _ = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=True), maps=maps)
         assert info["shadow_level"] is not None
         assert np.isin(off[white], (BOARD, AMBIGUOUS)).mean() > 0.9
         assert (on[white] == DIFFERENT).mean() > 0.9
+        # ... and the gates that ask whether the object passes for a shadow still count it
+        assert (maps["ambiguous_any_hue"][white] >= (off[white] == AMBIGUOUS)).mean() > 0.9
+        assert (maps["ambiguous_any_hue"][white]).mean() > 0.5
         assert np.isin(on[inside], (BOARD, AMBIGUOUS)).mean() > 0.97
         assert (on[rest] == BOARD).mean() > 0.97
 

@@ -106,10 +106,11 @@ class BoardConfig:
             surface that covers most of them is not told apart. Whether the object passes for a
             shadow (``weak_trim_max_fraction``, ``tone_gate_fraction``) is still measured without it:
             the per-pixel shadow tests those gates protect have no hue term (cylinder s3 with the
-            gates measured with it: the top's white ring trimmed at any depth, f5 IoU 0.9935 -> 0.9445). 40 frames x 25 rows (seeds 0-4): the
-            mug's IoU median +0.0013..+0.0081 per row (thin s3 0.9769 -> 0.9849), all 1000 frames'
-            boxes over 2 px 12 -> 10 (measured with the gates below taking the hue test too; with
-            them as they are, cylinder s0, s1, s3 medians +0.0006, 0, +0.0002).
+            gates measured with it: the top's white ring trimmed at any depth, f5 IoU 0.9935 ->
+            0.9445). 40 frames x 25 rows (seeds 0-4): the mug's IoU median +0.0013..+0.0081 per row
+            (thin s3 0.9769 -> 0.9849), all 1000 frames' boxes over 2 px 12 -> 10 (measured with the
+            gates taking the hue test too; with them as they are, cylinder s0, s1, s3 medians
+            +0.0006, 0, +0.0002).
         edge_tolerance_px: the lit board's prediction tolerates a pose error of this many pixels at
             the print's edges (<= 0.5: :func:`reflectance_envelope`; larger: the 3 x 3 min / max).
         shadow_edges: also explain as board the pixels along a shadow's outline, between the lit
@@ -777,7 +778,7 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
         # tests, which have no hue term: label_board)
         any_hue = cls == AMBIGUOUS
         if refused is not None and level_from is not None:
-            any_hue = any_hue | (refused & level_ok & ~lit)
+            any_hue = any_hue | (refused & level_ok)  # (refused lies off the lit board)
         maps["ambiguous_any_hue"] = any_hue
         maps["shadow_level"] = s_level  # (for peel_board_outline; None: not measured)
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],

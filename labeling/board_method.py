@@ -774,11 +774,15 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
         maps["print_dark"] = flat & (refl < 0.5)
         maps["print_light"] = flat & (refl >= 0.5)
         maps["explained"] = board & (lit | shadow)
-        # about AMBIGUOUS but for the shadows' hue test (for the gates that protect the per-pixel shadow
-        # tests, which have no hue term: label_board)
+        # AMBIGUOUS as it would be without the shadows' hue test (for the gates that protect the
+        # per-pixel shadow tests, which have no hue term: label_board), specks opened away alike
         any_hue = cls == AMBIGUOUS
-        if refused is not None and level_from is not None:
-            any_hue = any_hue | (refused & level_ok)  # (refused lies off the lit board)
+        if refused is not None and level_from is not None and (refused & level_ok).any():
+            amb_all = ambiguous | (refused & level_ok)
+            board_all = lit | shadow | amb_all | pen
+            if cfg.open_px > 1:
+                board_all = cv2.morphologyEx(board_all.astype(np.uint8), cv2.MORPH_OPEN, kk) > 0
+            any_hue = board_all & amb_all
         maps["ambiguous_any_hue"] = any_hue
         maps["shadow_level"] = s_level  # (for peel_board_outline; None: not measured)
     return cls, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],

@@ -194,8 +194,41 @@ def test_shadow_hue_tells_a_cream_surface_from_the_paper_in_shadow():
         # ... and the gates that ask whether the object passes for a shadow still count it
         assert (maps["ambiguous_any_hue"][white] >= (off[white] == AMBIGUOUS)).mean() > 0.9
         assert (maps["ambiguous_any_hue"][white]).mean() > 0.5
+        # (about AMBIGUOUS without the test: the outline of the refused cream is not the shadow's edge)
+        assert (maps["ambiguous_any_hue"] != (off == AMBIGUOUS)).sum() < 0.02 * (off == AMBIGUOUS).sum()
         assert np.isin(on[inside], (BOARD, AMBIGUOUS)).mean() > 0.97
         assert (on[rest] == BOARD).mean() > 0.97
+
+
+def test_shadow_gates_count_what_would_be_ambiguous_without_the_hue_test():
+    """classify_pixels' map for the shadow gates (maps['ambiguous_any_hue']) is AMBIGUOUS as it would be
+    without the shadows' hue test, specks included: 3 x 3 px tinted specks at the shadow's level over a
+    black square, inside a navy object, are opened away from the board without the hue test (UNKNOWN,
+    not AMBIGUOUS) and so are not counted (blob s1: counted, the specks flipped both gates and the
+    blob's shadow stayed, boxes 5-10 px long in 9 of 40 frames)."""
+    from nerfpose.labeling.board_method import AMBIGUOUS, DIFFERENT, UNKNOWN, BoardConfig, classify_pixels
+
+    refl, cov, pred, noise = _flat_board_frame()
+    shadow = _box(refl.shape, 40, 200, 30, 150)  # sets the frame's shadow level
+    obj = _box(refl.shape, 66, 94, 227, 255)  # within a black square
+    assert (refl[obj] < 0.01).all()
+    specks = np.zeros_like(obj)
+    for y in range(68, 90, 7):
+        for x in range(229, 252, 7):
+            specks[y:y + 3, x:x + 3] = True
+    img = pred.copy()
+    img[shadow] *= 0.6
+    img[obj] = (4, 6, 62)  # navy, about as dark as the black print in shadow
+    img[specks] = pred[specks] * 0.6 * np.array([1.3, 1.0, 0.7])
+    rgb = np.clip(img + noise, 0, 255).astype(np.uint8)
+    off, info = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=False))
+    maps = {}
+    on, _ = classify_pixels(rgb, refl, cov, BoardConfig(shadow_chroma=True), maps=maps)
+    assert info["shadow_level"] is not None
+    assert (off[specks] == UNKNOWN).mean() > 0.9  # at the shadow level, but no board around them
+    assert (on[specks] == DIFFERENT).mean() > 0.9  # refused by the hue test
+    assert not maps["ambiguous_any_hue"][specks].any()
+    assert np.array_equal(maps["ambiguous_any_hue"], off == AMBIGUOUS)
 
 
 def test_refine_off_model_cuts_a_bulge_against_the_wall():

@@ -107,10 +107,10 @@ class BoardConfig:
             shadow (``weak_trim_max_fraction``, ``tone_gate_fraction``) is still measured without it:
             the per-pixel shadow tests those gates protect have no hue term (cylinder s3 with the
             gates measured with it: the top's white ring trimmed at any depth, f5 IoU 0.9935 ->
-            0.9445). 40 frames x 25 rows (seeds 0-4): the mug's IoU median +0.0013..+0.0081 per row
-            (thin s3 0.9769 -> 0.9849), all 1000 frames' boxes over 2 px 12 -> 10 (measured with the
-            gates taking the hue test too; with them as they are, cylinder s0, s1, s3 medians
-            +0.0006, 0, +0.0002).
+            0.9445). 40 frames x 25 rows (seeds 0-4), against the code without it: the mug's IoU
+            median +0.0033..+0.0081 per row (thin s3 0.9769 -> 0.9849), all rows' median 0.9926 /
+            0.9934 (seeds 0-2 / 3-4, were 0.9922 / 0.9932), p5 0.9768 / 0.9773 (0.9755 / 0.9737),
+            boxes over 2 px 4 / 6 (4 / 8); no other row's median down by more than 0.0002.
         edge_tolerance_px: the lit board's prediction tolerates a pose error of this many pixels at
             the print's edges (<= 0.5: :func:`reflectance_envelope`; larger: the 3 x 3 min / max).
         shadow_edges: also explain as board the pixels along a shadow's outline, between the lit

@@ -1781,35 +1781,31 @@ def label_board(
     sheet0: dict[int, np.ndarray] = {}  # the sheet (without the table)
     outline: dict[int, np.ndarray] = {}  # the pixels on the sheet's outline
     ambig_any_hue: dict[int, np.ndarray | None] = {}  # AMBIGUOUS but for the shadows' hue test
-    for im in wrap(im_ids, desc="board prediction"):
+
+    def classify(im, prior=None) -> np.ndarray:
+        """Frame ``im``'s classes and maps into the dicts above (``prior``: the shadow level measured in
+        other frames, see :func:`classify_pixels`); returns its sheet coverage (H, W)."""
         rgb = get(im)
         refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
                                   cfg.supersample, _tex=tex)
         maps: dict = {}
-        classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps)
+        classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps, shadow_prior=prior)
         photometry[im] = maps.pop("photometry", None)
         explained[im] = maps.get("explained")
         shadow_level[im] = maps.pop("shadow_level", None)
         tones[im] = (maps.get("print_dark"), maps.get("print_light"))
         print_maps[im] = maps if cfg.open_holes and maps else None
         ambig_any_hue[im] = maps.get("ambiguous_any_hue")
+        return cov
+
+    for im in wrap(im_ids, desc="board prediction"):
+        cov = classify(im)
         sheets[im] = cov > 0.999
         sheet0[im] = sheets[im].copy()
         outline[im] = (cov > 1e-3) & ~sheets[im]
     # frames that see too little of the shadow to measure its level take it from their neighbours
     for im, prior in shadow_priors(im_ids, extra, cfg).items():
-        rgb = get(im)
-        refl, cov = predict_board(spec, Ks[im], cam_from_board[im], width, height, cfg.px_per_mm,
-                                  cfg.supersample, _tex=tex)
-        maps = {}
-        classes[im], extra[im] = classify_pixels(rgb, refl, cov, cfg, seed=int(im), maps=maps,
-                                                 shadow_prior=prior)
-        photometry[im] = maps.pop("photometry", None)
-        explained[im] = maps.get("explained")
-        shadow_level[im] = maps.pop("shadow_level", None)
-        tones[im] = (maps.get("print_dark"), maps.get("print_light"))
-        print_maps[im] = maps if cfg.open_holes and maps else None
-        ambig_any_hue[im] = maps.get("ambiguous_any_hue")
+        classify(im, prior)
     ambig = {im: classes[im] == AMBIGUOUS for im in im_ids}
     # whether the object passes for a shadow (the gates below) is asked of the per-pixel shadow tests,
     # which have no hue term: without the shadows' hue test

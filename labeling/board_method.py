@@ -124,6 +124,11 @@ class BoardConfig:
         footprint_margin_mm: how far beyond the board's outline (incl. its white margin) the object may reach.
         tolerance: fraction of the views seeing a voxel that may call it board without carving it.
         min_views: voxels seen by fewer views are carved.
+        min_image_frac: ... and voxels inside fewer than this fraction of the carving views' images
+            (see :func:`nerfpose.labeling.hull.carve_points`): with 150 frames (80 carving views) the
+            voxels near the cameras' path, each in the few images that look past it at the object,
+            made a ring larger than the object, and the hull kept a piece of it (box seed 4: every
+            mask empty, IoU 0; 40 frames, or 38 of the 150, were right).
         max_carve_views: at most this many views (spread over the sequence) carve the hull.
         n_voxels: voxels of the fine hull grid.
         base_cut_mm: the hull's lowest layer of this height is replaced by the section above it
@@ -244,6 +249,13 @@ class BoardConfig:
             With ``colour_gate``, the pixels that differ from the board in a colour the object shows
             (:func:`object_colour_likeness` about the mask) stay: the frame's own evidence (an edge of
             the object that a few other frames lose over the print).
+        consensus_miss_frac: ... or this fraction of the voting masks (at most ``max_carve_views``,
+            rounded down) where that is more: 2 of 40, 4 of 80. A part of the object that passes for
+            the board over a stretch of the sequence is lost in more neighbouring masks the denser
+            the frames. 150 frames (80 voting), 6 rows (box s2, thin s1, thin s3, blob s2, dark s1,
+            cylinder s0), 2 misses -> 4: IoU median +0.0003 .. +0.0011 on five, -0.0003 on the
+            cylinder; p5 -0.0031 (thin s1) .. +0.0015; boxes over 2 px 38 -> 32 of 900 (box s2
+            10 -> 5). Below 60 voting masks it is ``consensus_misses`` and nothing changes.
         consensus_own_px: ... that frame's own evidence stays only within this distance (px at 640 px
             width) of what the consensus allows (None: anywhere): paper in the object's penumbra can
             be as grey as its shaded side, and the silhouette of the others tells them apart (40 frames
@@ -306,6 +318,7 @@ class BoardConfig:
     footprint_margin_mm: float = 0.0
     tolerance: float = 0.08
     min_views: int = 3
+    min_image_frac: float = 0.5
     max_carve_views: int = 80
     n_voxels: int = 1_500_000
     refine: str = "none"
@@ -356,6 +369,7 @@ class BoardConfig:
     colour_peel_alien_max_dist: float = 40.0
     colour_peel_hue_weight: float = 0.5
     consensus_misses: int | None = 2
+    consensus_miss_frac: float = 0.05
     consensus_own_px: float | None = 1.0
     consensus_slack_px: float = 1.0
     consensus_voxels: int = 8_000_000
@@ -1084,10 +1098,11 @@ def _carve_board(classes: dict, sheets: dict, carve_ids: list[int], Ks: dict, ca
     if grid is not None:
         g_lo = grid.origin - 0.5 * grid.voxel_mm
         g_hi = g_lo + (np.array(grid.field.shape) - 0.5) * grid.voxel_mm
-        hull = carve(masks, KK, TT, g_lo, g_hi, grid.voxel_mm, tolerance=tol, min_views=cfg.min_views, valid=valid)
+        hull = carve(masks, KK, TT, g_lo, g_hi, grid.voxel_mm, tolerance=tol, min_views=cfg.min_views, valid=valid,
+                     min_image_frac=cfg.min_image_frac)
     else:
         hull = visual_hull(masks, KK, TT, lo, hi, n_voxels=cfg.n_voxels, tolerance=tol,
-                           min_views=cfg.min_views, valid=valid)
+                           min_views=cfg.min_views, valid=valid, min_image_frac=cfg.min_image_frac)
     if cfg.base_cut_mm > 0:
         hull = extrude_base(hull, cfg.base_cut_mm)
     return hull
@@ -1198,12 +1213,14 @@ def drop_spurs(mask: np.ndarray, proj: np.ndarray, width_px: int = 5) -> np.ndar
 
 
 def consensus_hull(masks: dict[int, np.ndarray], Ks: dict, cam_from_board: dict, lo: np.ndarray, hi: np.ndarray,
-                   misses: int = 2, slack_px: int = 1, n_voxels: int = 8_000_000) -> HullProjector | None:
+                   misses: int = 2, slack_px: int = 1, n_voxels: int = 8_000_000,
+                   miss_frac: float = 0.0) -> HullProjector | None:
     """What the frames' masks allow together: the visual hull of the masks themselves, to render into
     each frame (``.mask(K, cam_from_board, width, height)``).
 
     Each mask is first widened by ``slack_px`` (px); a voxel survives when it falls outside at most
-    ``misses`` of the masks that see it (fewer where fewer frames see it). A bite out of a few masks
+    ``misses`` of the masks that see it, or ``miss_frac`` of the masks that vote where that is more
+    (fewer where fewer frames see it). A bite out of a few masks
     (object taken for the board) therefore carves nobody, while a strip that one frame took for the
     object (paper, shadow, table next to it), and that the frames seeing past it leave out, falls
     outside that frame's silhouette of the hull.
@@ -1215,6 +1232,9 @@ def consensus_hull(masks: dict[int, np.ndarray], Ks: dict, cam_from_board: dict,
         misses: how many masks may leave a voxel out without carving it.
         slack_px: the masks' widening (px).
         n_voxels: voxels of the fine grid.
+        miss_frac: ... or this fraction of the voting masks (rounded down), where that is more: a
+            part of the object that passes for the board over a stretch of the sequence is lost in
+            as many neighbouring views, more of them the denser the frames.
     Returns:
         the hull's projector, or None where fewer than ``misses + 3`` masks vote (no consensus).
     """
@@ -1225,6 +1245,7 @@ def consensus_hull(masks: dict[int, np.ndarray], Ks: dict, cam_from_board: dict,
         return None
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * slack_px + 1, 2 * slack_px + 1))
     wide = np.stack([cv2.dilate(masks[im].astype(np.uint8), k) > 0 if slack_px > 0 else masks[im] for im in ids])
+    misses = max(int(misses), int(np.floor(miss_frac * len(ids) + 1e-9)))
     hull = visual_hull(wide, np.stack([Ks[im] for im in ids]), np.stack([cam_from_board[im] for im in ids]),
                        lo, hi, n_voxels=n_voxels, max_misses=misses, tolerance=misses / len(ids))
     return HullProjector(hull)
@@ -2001,7 +2022,8 @@ def label_board(
         own_px = (None if cfg.consensus_own_px is None else 0 if cfg.consensus_own_px <= 0
                   else max(int(round(cfg.consensus_own_px * px_scale)), 1))  # a pixel at least, as the slack
         t_c = time.perf_counter()
-        agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels)
+        agreed = consensus_hull(voting, Ks, cam_from_board, lo, hi, cfg.consensus_misses, slack, cfg.consensus_voxels,
+                                cfg.consensus_miss_frac)
         log.info("consensus of %d masks: %.1f s", len(voting), time.perf_counter() - t_c)
         tip = int(round(cfg.consensus_tip_px * px_scale))
         tip_max = int(round(cfg.consensus_tip_max_px * px_scale * px_scale))

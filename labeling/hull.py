@@ -193,6 +193,7 @@ def carve_points(
     min_views: int = 1,
     max_misses: int | None = None,
     valid_maps: list[np.ndarray | None] | None = None,
+    min_image_frac: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The tolerant visual-hull field at world points.
 
@@ -206,6 +207,10 @@ def carve_points(
         max_misses: cap on the number of disagreeing views (default: no cap beyond ``tolerance``).
         valid_maps: optional V bool maps (H, W): a point whose nearest pixel is not valid gets no
             vote from that view (e.g. pixels where the background is not modelled).
+        min_image_frac: points inside fewer than this fraction of the V images (voting or not) are
+            outside: near the cameras' path a point is in few images, all of them looking past it
+            at the object, and the few agree (with dense frames such points join into a ring
+            larger than the object); every point of the object is in nearly every image.
     Returns:
         field (N,) float32 mm (negative inside) and n_seen (N,) int16.
     """
@@ -216,6 +221,7 @@ def carve_points(
         kmax = min(kmax, int(max_misses))
     top = np.full((kmax + 1, N), -np.inf, np.float32)  # the kmax+1 largest values, descending
     n_seen = np.zeros(N, np.int16)
+    n_image = np.zeros(N, np.int16)
     for v in range(V):
         sd = sd_maps[v]
         H, W = sd.shape
@@ -227,6 +233,7 @@ def carve_points(
             u = K[0, 0] * p[:, 0] / z + K[0, 1] * p[:, 1] / z + K[0, 2]
             vv = K[1, 1] * p[:, 1] / z + K[1, 2]
         ok = (z > 1e-6) & (u >= 0) & (u <= W - 1) & (vv >= 0) & (vv <= H - 1)
+        n_image += ok
         if valid_maps is not None and valid_maps[v] is not None and ok.any():
             iu = np.round(u[ok]).astype(np.int64)
             iv = np.round(vv[ok]).astype(np.int64)
@@ -245,6 +252,8 @@ def carve_points(
     k = np.minimum(np.floor(tolerance * n_seen + 1e-9).astype(np.int64), kmax)
     field = np.take_along_axis(top, k[None, :], axis=0)[0]
     field = np.where(n_seen >= max(min_views, 1), field, np.inf).astype(np.float32)
+    if min_image_frac > 0:
+        field[n_image < np.ceil(min_image_frac * V - 1e-9)] = np.inf
     return field, n_seen
 
 
@@ -261,10 +270,11 @@ def carve(
     sd_maps: list[np.ndarray] | None = None,
     valid: np.ndarray | None = None,
     chunk: int = 400_000,
+    min_image_frac: float = 0.0,
 ) -> HullGrid:
     """Tolerant visual hull on the grid covering the world box [lo, hi] (3,) mm at ``voxel_mm``.
 
-    See :func:`carve_points` for ``tolerance``, ``min_views``, ``max_misses``. ``sd_maps`` may be
+    See :func:`carve_points` for ``tolerance``, ``min_views``, ``max_misses``, ``min_image_frac``. ``sd_maps`` may be
     given to reuse the per-view distance maps across calls; ``valid`` (V, H, W) bool marks the pixels
     that may vote (see :func:`carve_points`).
     """
@@ -284,7 +294,7 @@ def carve(
     for s in range(0, len(pts), chunk):
         field[s:s + chunk], seen[s:s + chunk] = carve_points(
             pts[s:s + chunk], sd_maps, Ks, T, tolerance, min_views, max_misses,
-            None if valid is None else list(valid))
+            None if valid is None else list(valid), min_image_frac)
     field = np.clip(field, -1e4, 1e4)  # inf -> finite for marching cubes
     log.debug("hull %s voxels of %.2f mm: %d inside", shape, voxel_mm, int((field <= 0).sum()))
     return HullGrid(field.reshape(shape), origin, float(voxel_mm), seen.reshape(shape))
@@ -304,6 +314,7 @@ def visual_hull(
     max_misses: int | None = None,
     keep: str = "largest",
     valid: np.ndarray | None = None,
+    min_image_frac: float = 0.0,
 ) -> HullGrid:
     """Coarse-to-fine tolerant visual hull inside the world box [lo, hi] mm.
 
@@ -311,7 +322,7 @@ def visual_hull(
     box (plus two coarse voxels) with ``voxel_mm`` voxels, or with about ``n_voxels`` voxels when
     ``voxel_mm`` is None. With ``keep="largest"`` only the largest connected part is kept (the object
     is one piece; specks from mask noise are dropped); ``keep="all"`` keeps every part. ``valid``
-    (V, H, W) bool: pixels allowed to vote (default all).
+    (V, H, W) bool: pixels allowed to vote (default all); ``min_image_frac``: see :func:`carve_points`.
     """
     masks, Ks, T = _check_views(masks, Ks, cam_from_world)
     lo = np.asarray(lo, np.float64)
@@ -321,7 +332,8 @@ def visual_hull(
     # cropped distance maps, exact wherever the field is below 4 coarse voxels (and 4 fine ones, which
     # are no larger unless voxel_mm says so): the coarse test at 0.75 of a voxel and the surface read no more
     sd_maps = distance_maps(masks, Ks, T, lo, hi, 4.0 * max(v0, voxel_mm or 0.0))
-    coarse = carve(masks, Ks, T, lo, hi, v0, tolerance, min_views, max_misses, sd_maps=sd_maps, valid=valid)
+    coarse = carve(masks, Ks, T, lo, hi, v0, tolerance, min_views, max_misses, sd_maps=sd_maps, valid=valid,
+                   min_image_frac=min_image_frac)
     # Dilate the coarse occupancy by one voxel of slack before taking its box: a thin part may fall
     # between coarse voxel centres.
     occ = coarse.field <= 0.75 * v0
@@ -337,7 +349,8 @@ def visual_hull(
         voxel_mm = (float(np.prod(fhi - flo)) / n_voxels) ** (1 / 3)
         if voxel_mm > v0:  # (n_voxels below coarse_voxels) the maps' margin must cover 4 fine voxels
             sd_maps = distance_maps(masks, Ks, T, lo, hi, 4.0 * voxel_mm)
-    fine = carve(masks, Ks, T, flo, fhi, voxel_mm, tolerance, min_views, max_misses, sd_maps=sd_maps, valid=valid)
+    fine = carve(masks, Ks, T, flo, fhi, voxel_mm, tolerance, min_views, max_misses, sd_maps=sd_maps, valid=valid,
+                 min_image_frac=min_image_frac)
     if keep == "largest":
         occ = _largest_component(fine.field <= 0)
         fine.field = np.where(occ | (fine.field > 0), fine.field, np.float32(0.5 * voxel_mm))

@@ -1009,6 +1009,37 @@ def test_consensus_cuts_what_one_frame_overshoots_and_keeps_the_rest():
                           np.array([40.0, 20.0, -100.0]), np.array([160.0, 140.0, 0.0]), misses=2) is None
 
 
+def test_consensus_misses_grow_with_the_voting_masks():
+    """A part of the object lost over a stretch of the sequence (it passes for the board there) is lost
+    in more neighbouring masks the denser the frames: of 80 masks, 4 in a row; with ``miss_frac`` 0.05
+    (4 of 80) it carves nobody, while a strip that one frame took for the object still goes; counted
+    as at most 2 misses it carves the part out of every view."""
+    from nerfpose.labeling.board_method import consensus_hull
+
+    W, H = 160, 120
+    K = np.array([[220.0, 0, 79.5], [0, 220.0, 59.5], [0, 0, 1]])
+    centre, radius = np.array([100.0, 80.0, -40.0]), 40.0
+    T, true = _sphere_views(80, W, H, K, centre, radius)
+    masks = {i: m.copy() for i, m in enumerate(true)}
+    for i in range(30, 34):  # four neighbouring frames lose their left 7 columns
+        left = np.nonzero(true[i])[1].min()
+        masks[i] = true[i] & (np.arange(W) > left + 6)[None, :]
+    ys, xs = np.nonzero(true[60])
+    strip = np.zeros((H, W), bool)
+    strip[ys.min() - 5:ys.min(), xs.min():xs.max() + 1] = True  # 5 px above the top edge
+    masks[60] |= strip
+    box = np.array([40.0, 20.0, -100.0]), np.array([160.0, 140.0, 0.0])
+    lost = {}
+    for frac in (0.05, 0.0):
+        agreed = consensus_hull(masks, {i: K for i in masks}, {i: T[i] for i in masks}, *box,
+                                misses=2, slack_px=1, n_voxels=400_000, miss_frac=frac)
+        allowed = {i: agreed.mask(K, T[i], W, H) for i in masks}
+        assert (strip & allowed[60]).sum() <= 0.15 * strip.sum(), frac  # the strip goes either way
+        lost[frac] = max((true[i] & ~allowed[i]).sum() / true[i].sum() for i in masks)
+    assert lost[0.05] <= 0.002, lost  # every frame's true silhouette allowed
+    assert lost[0.0] > 0.01, lost  # 2 misses of 80: the bite carved
+
+
 def test_consensus_cut_and_fill():
     """The cut keeps what the others allow; the fill adds back, next to the mask, the pixels that differ
     from the board where the others allow them past the slack, and nothing else."""

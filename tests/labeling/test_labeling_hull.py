@@ -163,3 +163,34 @@ def test_cropped_distance_maps_give_the_same_hull(monkeypatch):
     v1, f1 = cropped.mesh()
     v2, f2 = full.mesh()
     assert np.array_equal(f1, f2) and np.allclose(v1, v2)
+
+
+def test_points_in_few_images_are_outside_with_min_image_frac():
+    """``min_image_frac``: a point inside fewer than that fraction of the images is outside, whatever
+    its votes (near the cameras' path a point lies in few images, all looking past it at the object,
+    and those agree); the images count whether their pixel may vote or not (the top of a tall object
+    seen against what is not modelled is in every image, with few votes)."""
+    from nerfpose.labeling.hull import carve_points
+
+    T = _views(n=60)
+    V = len(T)
+    masks = np.ones((V, H, W), bool)  # every view agrees wherever it sees a point
+    Ks = np.repeat(K[None], V, 0)
+    sd = [signed_distance_px(m) for m in masks]
+    g = np.linspace(-200.0, 200.0, 21)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    p = np.einsum("vij,nj->vni", T[:, :3, :3], pts) + T[:, None, :3, 3]
+    z = p[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = K[0, 0] * p[..., 0] / z + K[0, 2], K[1, 1] * p[..., 1] / z + K[1, 2]
+    n_img = ((z > 1e-6) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)).sum(0)
+    few = (n_img >= 3) & (n_img < V // 2)
+    assert few.sum() >= 50 and np.linalg.norm(pts[few], axis=1).min() > 2 * R_SPHERE  # off the object
+    f0, _ = carve_points(pts, sd, Ks, T, min_views=3)
+    f1, _ = carve_points(pts, sd, Ks, T, min_views=3, min_image_frac=0.5)
+    np.testing.assert_array_equal(f0 <= 0, n_img >= 3)
+    np.testing.assert_array_equal(f1 <= 0, n_img >= V // 2)
+    # a point of the object in every image, with a vote from a third of them only, stays inside
+    third = [np.full((H, W), k % 3 == 0) for k in range(V)]
+    fi, seen = carve_points(np.zeros((1, 3)), sd, Ks, T, min_views=3, valid_maps=third, min_image_frac=0.5)
+    assert fi[0] <= 0 and seen[0] == V // 3

@@ -129,6 +129,9 @@ class BoardConfig:
             voxels near the cameras' path, each in the few images that look past it at the object,
             made a ring larger than the object, and the hull kept a piece of it (box seed 4: every
             mask empty, IoU 0; 40 frames, or 38 of the 150, were right).
+        max_hull_gap_mm: a hull whose lowest voxel lies more than this (mm) above the board is not
+            the object, which rests on it: warned, and every frame flagged ``hull_off_board`` (None:
+            no check). The case it names: the ring of ``min_image_frac`` without that test.
         max_carve_views: at most this many views (spread over the sequence) carve the hull.
         n_voxels: voxels of the fine hull grid.
         base_cut_mm: the hull's lowest layer of this height is replaced by the section above it
@@ -319,6 +322,7 @@ class BoardConfig:
     tolerance: float = 0.08
     min_views: int = 3
     min_image_frac: float = 0.5
+    max_hull_gap_mm: float | None = 20.0
     max_carve_views: int = 80
     n_voxels: int = 1_500_000
     refine: str = "none"
@@ -813,7 +817,10 @@ def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: Boa
 
 @dataclass
 class BoardLabels:
-    """Result of :func:`label_board`: per-frame masks and what the report needs."""
+    """Result of :func:`label_board`: per-frame masks and what the report needs. ``flags`` per frame:
+    ``object_leaves_image`` (part of the hull projects outside the image), ``board_not_seen`` (no
+    board fit), ``hull_off_board`` (the hull floats above the board, see
+    ``BoardConfig.max_hull_gap_mm``), ``empty``."""
 
     masks: dict[int, np.ndarray]
     consistency: dict[int, float]
@@ -1210,6 +1217,14 @@ def drop_spurs(mask: np.ndarray, proj: np.ndarray, width_px: int = 5) -> np.ndar
     drop = n_parts <= 1
     drop[0] = False
     return mask & ~drop[lab_c]
+
+
+def hull_gap_mm(hull: HullGrid) -> float | None:
+    """How far (mm) the hull's lowest occupied voxel lies above the board plane z = 0 (the board
+    frame's z points into the board: up is negative z); 0 where it reaches the plane, None when the
+    hull is empty."""
+    b = hull.bounds()
+    return None if b is None else max(float(-b[1][2]), 0.0)
 
 
 def consensus_hull(masks: dict[int, np.ndarray], Ks: dict, cam_from_board: dict, lo: np.ndarray, hi: np.ndarray,
@@ -1902,6 +1917,11 @@ def label_board(
             hull = intersect_hulls(h_strict, h_loose)
     log.info("hull: %.0f cm^3 in a %s grid of %.2f mm voxels", hull.volume_mm3() / 1000, hull.field.shape,
              hull.voxel_mm)
+    gap = hull_gap_mm(hull)
+    off_board = cfg.max_hull_gap_mm is not None and gap is not None and gap > cfg.max_hull_gap_mm
+    if off_board:
+        log.warning("the hull's lowest voxel lies %.0f mm above the board: it is not the object, which rests "
+                    "on the board (every frame flagged hull_off_board)", gap)
     proj = HullProjector(hull)
     out_masks, cons, flags = {}, {}, {}
     sil = {im: proj.mask(Ks[im], cam_from_board[im], width, height) for im in im_ids}
@@ -1949,7 +1969,7 @@ def label_board(
                 ok_tone = ok_tone | alien
             m = retrim_explained(m, board_px & explained[im] & ~ambig[im] & ok_tone, band_px, cfg.retrim_passes,
                                  cfg.min_component_px)
-        fl = []
+        fl = ["hull_off_board"] if off_board else []
         if cfg.refine_off_model and m.any():
             m = _clean(refine_off_model(rgb_im, m, classes[im], cfg.off_model_band_px * px_scale),
                        cfg.min_component_px)

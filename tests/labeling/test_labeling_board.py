@@ -1009,6 +1009,20 @@ def test_consensus_cuts_what_one_frame_overshoots_and_keeps_the_rest():
                           np.array([40.0, 20.0, -100.0]), np.array([160.0, 140.0, 0.0]), misses=2) is None
 
 
+def test_hull_gap_above_the_board():
+    """The object rests on the board: a hull whose lowest voxel is far above z = 0 is not it."""
+    from nerfpose.labeling.board_method import hull_gap_mm
+    from nerfpose.labeling.hull import HullGrid
+
+    field = np.ones((10, 10, 40), np.float32)  # 2 mm voxels, z from -80 to 0 mm
+    grid = HullGrid(field, np.array([0.0, 0.0, -79.0]), 2.0, np.zeros((10, 10, 40), np.int16))
+    assert hull_gap_mm(grid) is None
+    field[3:6, 3:6, 5:15] = -1.0  # voxels z -70 .. -50 mm: floating 50 mm above the board
+    assert abs(hull_gap_mm(grid) - 50.0) < 1e-9
+    field[3:6, 3:6, 39] = -1.0  # ... down to the plane
+    assert hull_gap_mm(grid) == 0.0
+
+
 def test_consensus_misses_grow_with_the_voting_masks():
     """A part of the object lost over a stretch of the sequence (it passes for the board there) is lost
     in more neighbouring masks the denser the frames: of 80 masks, 4 in a row; with ``miss_frac`` 0.05

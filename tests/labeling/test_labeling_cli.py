@@ -66,6 +66,7 @@ def test_object_leaving_the_image_is_flagged(tiny_scene):
     assert "object_leaves_image" in res.flags[5]
     assert sum("object_leaves_image" in f for f in res.flags.values()) <= 2
     assert res.masks[5][:, -1].any()  # the mask runs to the edge, it is not shrunk
+    assert not any("hull_off_board" in f for f in res.flags.values())  # the hull rests on the board
 
 
 def load_board_spec(scene):

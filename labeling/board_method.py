@@ -131,7 +131,7 @@ class BoardConfig:
             mask empty, IoU 0; 40 frames, or 38 of the 150, were right).
         max_hull_gap_mm: a hull whose lowest voxel lies more than this (mm) above the board is not
             the object, which rests on it: warned, and every frame flagged ``hull_off_board`` (None:
-            no check). The case it names: the ring of ``min_image_frac`` without that test.
+            no check); e.g. the ring near the cameras' path, were ``min_image_frac`` 0.
         max_carve_views: at most this many views (spread over the sequence) carve the hull.
         n_voxels: voxels of the fine hull grid.
         base_cut_mm: the hull's lowest layer of this height is replaced by the section above it

@@ -1026,8 +1026,8 @@ def test_hull_gap_above_the_board():
 def test_consensus_misses_grow_with_the_voting_masks():
     """A part of the object lost over a stretch of the sequence (it passes for the board there) is lost
     in more neighbouring masks the denser the frames: of 80 masks, 4 in a row; with ``miss_frac`` 0.05
-    (4 of 80) it carves nobody, while a strip that one frame took for the object still goes; counted
-    as at most 2 misses it carves the part out of every view."""
+    (4 of 80) it carves nobody, while a strip that one frame took for the object still goes; with at
+    most 2 misses the part is carved, and other frames' true silhouettes lose it."""
     from nerfpose.labeling.board_method import consensus_hull
 
     W, H = 160, 120

@@ -52,6 +52,13 @@ surface, and joins the mask with the pixels in the object's colours between them
 a pale body's edge beyond a strip of it that passes for the paper in shadow. Optionally GrabCut
 refines the whole outline (``refine="grabcut"``).
 
+Limit: where the object's surface and the board behind it look the same pixel for pixel, no frame
+shows the outline there, and the mask follows what the other views carved. A white mug's rim over
+the white paper (both 245-255 in every channel, clipped: synthetic ``thin`` seeds 1 and 3) is lost by
+its thickness, 3-4 px at 640 px width, in the frames where it lies over the paper, and the hull's own
+outline there is no better (3 px over to 4 px short). Those frames were 19 of the 36 boxes more than
+2 px off in ``benchmarks/label_quality.py`` at 150 frames (11 rows, 1650 frames).
+
 Conventions: world = board frame (OpenCV's, mm; z into the table, so the object is at z < 0);
 ``cam_from_board`` (4, 4) mm; OpenCV pinhole ``K`` (3, 3); images (H, W, 3) uint8 RGB.
 """
@@ -85,10 +92,11 @@ class BoardConfig:
             intrinsics scaled) and the masks brought back to the frame's size along its colour edges
             (:func:`nerfpose.labeling.resample.upsample_mask`): the pixel sizes below were set and
             measured at 640 px width, and the work grows with the pixel count (None: every frame at
-            its own size). 24 frames at 1920 x 1080, seed 0, IoU median / p5, box error max: box
-            0.9947 / 0.9743, 37 px at full size -> 0.9959 / 0.9805, 23 px; blob 0.9778 / 0.9370, 43 px
-            -> 0.9957 / 0.9935, 10 px; thin 0.9913 / 0.9850, 5 px -> 0.9895 / 0.9815, 6 px; 50-71 s
-            per frame -> ~4.5 s.
+            its own size). 24 frames at 1920 x 1080, seed 0, IoU median / p5, box error max (px at
+            1920), frames within 2 px: box 0.9955 / 0.9868, 19 px, 79 %; blob 0.9956 / 0.9939, 10 px,
+            96 %; thin 0.9944 / 0.9850, 7 px, 79 % (labelled at 640 x 360: 2 px at 1920 is 0.67 px
+            there); 2.1-2.4 s per frame. Labelled at full size (an older version of the method):
+            50-71 s per frame, box 0.9947 / 0.9743, 37 px; blob 0.9778 / 0.9370, 43 px.
         diff_rel: a pixel differs from the board when some channel is off by more than this fraction
             of the local black-to-white contrast (or than ``diff_sigma`` noise sigmas, whichever is larger).
         diff_sigma: noise sigmas (estimated per frame) for the same test.

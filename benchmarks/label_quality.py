@@ -32,23 +32,39 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path, refine: str,
-              keep: bool = False, work_width: int | None = 640) -> dict:
+def synth_capture(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path):
+    """The synthetic capture of ``obj``/``seed`` (made once, cached under ``work``): its folder, train
+    scene folder, scene, cameras and board."""
     from nerfpose.capture.board import load_board
-    from nerfpose.datasets.bop_io import load_mask, load_scene_camera
+    from nerfpose.datasets.bop_io import load_scene_camera
     from nerfpose.datasets.synth import SynthConfig, make_capture
-    from nerfpose.labeling.board_method import BoardConfig, label_board
-    from nerfpose.labeling.hull import mask_iou
-    from nerfpose.labeling.scene import load_scene, mask_box
+    from nerfpose.labeling.scene import load_scene
 
     cap = work / f"{obj}_s{seed}_f{frames}_{size[0]}x{size[1]}"
     if not (cap / "gt" / "train" / "000001" / "scene_camera.json").is_file():
         make_capture(cap, SynthConfig(object=obj, frames=frames, test_frames=0, seed=seed, width=size[0],
                                       height=size[1]))
     scene_dir = cap / "gt" / "train" / "000001"
-    scene = load_scene(scene_dir)
-    cams = load_scene_camera(scene_dir / "scene_camera.json")
-    spec = load_board(cap / "capture" / "board.yaml")
+    return (cap, scene_dir, load_scene(scene_dir), load_scene_camera(scene_dir / "scene_camera.json"),
+            load_board(cap / "capture" / "board.yaml"))
+
+
+def box_edges(m: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Signed error (4,) of the box's edges (left, top, right, bottom: ``x``, ``y``, ``x + w``, ``y + h``
+    of the BOP box) of mask ``m`` against ``gt``, px; + = the mask reaches right of / below the GT edge."""
+    from nerfpose.labeling.scene import mask_box
+
+    (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
+    return np.array([x - gx, y - gy, x + w - gx - gw, y + h - gy - gh], float)
+
+
+def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path, refine: str,
+              keep: bool = False, work_width: int | None = 640) -> dict:
+    from nerfpose.datasets.bop_io import load_mask
+    from nerfpose.labeling.board_method import BoardConfig, label_board
+    from nerfpose.labeling.hull import mask_iou
+
+    cap, scene_dir, scene, cams, spec = synth_capture(obj, seed, frames, size, work)
     ids = scene.im_ids
     t0 = time.perf_counter()
     res = label_board(scene.rgb, ids, {i: cams[i].K for i in ids}, {i: cams[i].cam_from_world for i in ids},
@@ -61,9 +77,7 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
         gt = load_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png")
         m = res.masks[i]
         ious.append(mask_iou(m, gt))
-        (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
-        # signed error of each edge (left, top, right, bottom; + = the mask reaches right / down of GT)
-        edges = np.array([x - gx, y - gy, x + w - gx - gw, y + h - gy - gh], float)
+        edges = box_edges(m, gt)
         boxerr.append(float(np.max(np.abs(edges))))
         k = int(np.argmax(np.abs(edges)))
         if abs(edges[k]) > abs(worst[0]):

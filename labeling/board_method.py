@@ -80,6 +80,14 @@ log = logging.getLogger(__name__)
 
 BOARD, UNKNOWN, DIFFERENT, AMBIGUOUS = 0, 1, 2, 3
 
+#: The stages :func:`label_board` reports to its ``trace`` callback, in the order they run (a stage
+#: its settings turn off is not reported): the hull's silhouette, then the frame's mask after each step
+#: that changes it; ``consensus_hull`` is the silhouette the consensus cuts each mask to (the masks'
+#: own hull), not a mask; ``final`` is the returned mask, at the frame's size.
+TRACE_STAGES = ("hull", "trim", "retrim", "off_model", "spurs", "peel_outline", "peel_unlike_shadow",
+                "edge_coverage", "colour_peel", "consensus_hull", "consensus", "bright", "wide_peel", "grow",
+                "grabcut", "final")
+
 
 @dataclass
 class BoardConfig:
@@ -1791,6 +1799,7 @@ def label_board(
     height: int,
     cfg: BoardConfig | None = None,
     progress=None,
+    trace=None,
 ) -> BoardLabels:
     """Masks of the object standing on the board in every frame.
 
@@ -1801,6 +1810,10 @@ def label_board(
         spec: the board. width, height: image size (px); a frame wider than ``cfg.work_width`` is
             labelled at that width and its mask upsampled (see ``BoardConfig.work_width``).
         progress: optional wrapper for iterables (e.g. tqdm) used by the CLI.
+        trace: optional ``trace(im_id, stage, mask)``, called with each frame's (H, W) bool mask after
+            each stage of :data:`TRACE_STAGES` that runs (the caller may keep it: it is not written
+            again), to tell which step adds or loses what (``benchmarks/label_trace.py``); a frame
+            wider than ``cfg.work_width`` reports the stages at the work size, ``final`` at its own.
     Returns:
         masks (H, W) bool at the frames' own size.
     """
@@ -1810,7 +1823,12 @@ def label_board(
     get = images if callable(images) else images.__getitem__
     wrap = progress or (lambda it, **kw: it)
     if working_size(width, height, cfg.work_width) != (width, height):
-        return _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, cfg, progress)
+        return _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, cfg, progress, trace)
+
+    def _t(im, stage, mask):
+        if trace is not None:
+            trace(im, stage, mask.copy())
+
     tex = board_image(spec, cfg.px_per_mm, margin=True)
     classes: dict[int, np.ndarray] = {}
     extra: dict[int, dict] = {}
@@ -1949,6 +1967,7 @@ def label_board(
     k_like = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(round(3 * px_scale)) + 1,) * 2)
     for im in wrap(im_ids, desc="back-projection"):
         P = sil.pop(im)
+        _t(im, "hull", P)
         rgb_im = get(im)  # read once: the steps below all look at it
         board_px = classes[im] == BOARD
         sure = deep_trim.get(im)
@@ -1970,6 +1989,7 @@ def label_board(
             alien_board = board_px & explained[im] & ~ambig[im] & alien
             sure = alien_board if sure is None else sure | alien_board
         m = _clean(trim_to_board(P, board_px, band_px, sure), cfg.min_component_px)
+        _t(im, "trim", m)
         if cfg.retrim_passes > 0 and m.any() and explained.get(im) is not None and (any(tone_ok_lit) or
                                                                                       alien is not None):
             ok_tone = np.where(refl >= 0.5, tone_ok_lit[1], tone_ok_lit[0])
@@ -1977,12 +1997,15 @@ def label_board(
                 ok_tone = ok_tone | alien
             m = retrim_explained(m, board_px & explained[im] & ~ambig[im] & ok_tone, band_px, cfg.retrim_passes,
                                  cfg.min_component_px)
+            _t(im, "retrim", m)
         fl = ["hull_off_board"] if off_board else []
         if cfg.refine_off_model and m.any():
             m = _clean(refine_off_model(rgb_im, m, classes[im], cfg.off_model_band_px * px_scale),
                        cfg.min_component_px)
+            _t(im, "off_model", m)
         if cfg.spur_px > 1 and m.any():
             m = _clean(drop_spurs(m, P, int(round(cfg.spur_px * px_scale)) | 1), cfg.min_component_px)
+            _t(im, "spurs", m)
         if (cfg.edge_coverage or cfg.peel_px > 0) and m.any() and photometry.get(im) is not None:
             A, C = photometry[im].maps(width, height)
             A = np.maximum(A, 1.0)
@@ -1999,6 +2022,7 @@ def label_board(
                 m, peeled = peel_board_outline(rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im),
                                                inner & use_lit, cfg, int(round(cfg.peel_px * px_scale)),
                                                shadow_tested)
+                _t(im, "peel_outline", m)
                 if cfg.unlike_shadow_px > 0 and m.any():
                     m, peeled2 = peel_unlike_shadow(
                         rgb_im, m, pred, A, photometry[im].sigma, shadow_level.get(im), ~shadow_tested, cfg,
@@ -2006,16 +2030,20 @@ def label_board(
                         max(int(round(2 * px_scale)), 1))
                     peeled |= peeled2
                 m = _clean(m, cfg.min_component_px)
+                if cfg.unlike_shadow_px > 0:
+                    _t(im, "peel_unlike_shadow", m)
                 cov_board = cov_board | peeled
             if cfg.edge_coverage:
                 m = _clean(refine_edge_coverage(rgb_im, m, pred, cov_board, cfg.edge_min_contrast),
                            cfg.min_component_px)
+                _t(im, "edge_coverage", m)
         if cfg.colour_peel_layers > 0 and m.any():
             m = _clean(peel_colour_strips(rgb_im, m, cfg.colour_peel_layers, cfg.colour_peel_radius_px * px_scale,
                                           cfg.colour_peel_inner_px * px_scale, max(int(round(2 * px_scale)), 1),
                                           cfg.colour_peel_ratio, cfg.colour_peel_max_dist, alien,
                                           cfg.colour_peel_alien_max_dist, cfg.colour_peel_hue_weight),
                        cfg.min_component_px)
+            _t(im, "colour_peel", m)
         if (cfg.consensus_misses is not None or cfg.bright_print_frac is not None) and cfg.colour_gate and m.any():
             # the frame's own evidence, which the consensus below does not cut: differing from the
             # board in a colour the object shows (object_colour_likeness, about the mask)
@@ -2057,11 +2085,13 @@ def label_board(
         tip_max = int(round(cfg.consensus_tip_max_px * px_scale * px_scale))
         for im in im_ids if agreed is not None else []:
             q = agreed.mask(Ks[im], cam_from_board[im], width, height)
+            _t(im, "consensus_hull", q)
             diff = classes[im] == DIFFERENT
             m = consensus_cut(out_masks[im], q, diff, slack, fill, own.pop(im, None), own_px)
             if tip > 0:  # (the frame is read again only where a part qualifies)
                 m = keep_tips(out_masks[im], m, q, diff, lambda im=im: get(im), tip, tip_max, cfg.consensus_tip_hue)
             out_masks[im] = _clean(m, cfg.min_component_px)
+            _t(im, "consensus", out_masks[im])
     if bright:
         # a pale body's edge over the print, beyond a strip of it that passes for the paper in shadow
         reach = max(int(round(cfg.bright_print_px * px_scale)), 1)
@@ -2070,6 +2100,7 @@ def label_board(
             m = bridge_to(out_masks[im], bright.pop(im), paths.pop(im), reach)
             n_added += int(m.sum() - out_masks[im].sum())
             out_masks[im] = m
+            _t(im, "bright", m)
         log.info("bright surface over the print: %d pixels added", n_added)
     wide_gap = max(int(round(cfg.wide_peel_gap_px * px_scale)), 1)
     for im in im_ids:
@@ -2083,21 +2114,26 @@ def label_board(
                                    cfg.wide_peel_inner_px * px_scale, wide_gap, cfg.wide_peel_ratio,
                                    cfg.wide_peel_max_dist, hue_weight=cfg.colour_peel_hue_weight),
                 cfg.min_component_px)
+            _t(im, "wide_peel", m)
         if cfg.grow_px > 0 and m.any():
             # the outline out to the colour edge it stopped short of (never in)
             m = out_masks[im] = grow_to_colour_edges(rgb_im, m, max(int(round(cfg.grow_px * px_scale)), 1),
                                                      cfg.grow_eps)
+            _t(im, "grow", m)
         if cfg.refine == "grabcut" and m.any():
             from nerfpose.labeling.grabcut import grabcut_refine
 
             m = out_masks[im] = grabcut_refine(rgb_im, m, band_px=3.0, iters=3, sure_bg=(classes[im] == BOARD) & ~P)
+            _t(im, "grabcut", m)
+        _t(im, "final", m)
         if not m.any():
             flags[im].append("empty")
         cons[im] = mask_iou(m, P) if P.any() else 0.0
     return BoardLabels(out_masks, cons, flags, extra, hull)
 
 
-def _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, cfg, progress) -> BoardLabels:
+def _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, cfg, progress,
+                         trace=None) -> BoardLabels:
     """:func:`label_board` on the frames resized to ``cfg.work_width``; the masks upsampled to
     ``width`` x ``height`` along each frame's colour edges, their consistency measured again against
     the hull projected at full size (the hull is in mm and does not depend on the image size)."""
@@ -2108,14 +2144,22 @@ def _label_at_work_width(get, im_ids, Ks, cam_from_board, spec, width, height, c
     w, h = working_size(width, height, cfg.work_width)
     s = (w / width, h / height)
     log.info("labelling %dx%d frames at %dx%d", width, height, w, h)
+
+    def inner(im, stage, m):  # the stages at the work size; "final" below, at the frame's size
+        if stage != "final":
+            trace(im, stage, m)
+
     small = label_board(lambda im: resize_rgb(get(im), (w, h)), im_ids, {im: scale_K(Ks[im], s) for im in im_ids},
-                        cam_from_board, spec, w, h, replace(cfg, work_width=None), progress)
+                        cam_from_board, spec, w, h, replace(cfg, work_width=None), progress,
+                        None if trace is None else inner)
     proj = HullProjector(small.hull)
     wrap = progress or (lambda it, **kw: it)
     masks, cons = {}, {}
     for im in wrap(im_ids, desc="upsampling masks"):
         m = small.masks[im]
         masks[im] = upsample_mask(get(im), m) if m.any() else np.zeros((height, width), bool)
+        if trace is not None:
+            trace(im, "final", masks[im].copy())
         P = proj.mask(Ks[im], cam_from_board[im], width, height)
         cons[im] = mask_iou(masks[im], P) if P.any() else 0.0
         small.extra[im]["work_size"] = [w, h]  # the report's pixel counts are at this size

@@ -69,6 +69,36 @@ def test_object_leaving_the_image_is_flagged(tiny_scene):
     assert not any("hull_off_board" in f for f in res.flags.values())  # the hull rests on the board
 
 
+def test_trace_reports_the_stages_in_order(tiny_scene):
+    """``label_board(trace=)`` reports each frame's hull silhouette and its mask after each stage, in
+    the order of TRACE_STAGES, the last being the returned mask; tracing changes no mask."""
+    from nerfpose.labeling.board_method import TRACE_STAGES
+
+    ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
+    cams = load_scene_camera(tiny_scene / "scene_camera.json")
+    imgs = {i: load_rgb(tiny_scene / "rgb" / f"{i:06d}.png") for i in ids}
+    args = (imgs, ids, {i: cams[i].K for i in ids}, {i: cams[i].cam_from_world for i in ids},
+            load_board_spec(tiny_scene), 160, 120, BoardConfig(n_voxels=200_000))
+    seen: dict[int, list] = {i: [] for i in ids}
+    res = label_board(*args, trace=lambda i, stage, m: seen[i].append((stage, m)))
+    plain = label_board(*args)
+    order = {s: k for k, s in enumerate(TRACE_STAGES)}
+    for i in ids:
+        stages = [s for s, _ in seen[i]]
+        assert stages[0] == "hull" and stages[-1] == "final", stages
+        assert [order[s] for s in stages] == sorted(order[s] for s in stages), stages  # in order, each once
+        assert len(set(stages)) == len(stages)
+        assert {"trim", "consensus_hull", "consensus"} <= set(stages)  # the default settings run these
+        masks = dict(seen[i])
+        assert all(m.shape == (120, 160) and m.dtype == bool for m in masks.values())
+        np.testing.assert_array_equal(masks["final"], res.masks[i])
+        np.testing.assert_array_equal(res.masks[i], plain.masks[i])
+        # the consistency is the final mask's IoU with the hull's silhouette
+        assert mask_iou(masks["final"], masks["hull"]) == pytest.approx(res.consistency[i])
+    # the trim keeps nothing the hull does not hold
+    assert all(not (dict(seen[i])["trim"] & ~dict(seen[i])["hull"]).any() for i in ids)
+
+
 def load_board_spec(scene):
     from nerfpose.capture.board import load_board
 

@@ -93,9 +93,14 @@ def test_label_board_labels_a_wide_frame_at_the_working_width(tiny_scene, monkey
 
     bm_upsample = bm.upsample_mask
     monkeypatch.setattr(bm, "upsample_mask", spy)
+    traced = []
     res = bm.label_board(imgs, ids, {i: scale_K(cams[i].K, 2.0) for i in ids}, {i: cams[i].cam_from_world for i in ids},
-                         load_board(tiny_scene / "board.yaml"), 320, 240, bm.BoardConfig(n_voxels=200_000, work_width=160))
+                         load_board(tiny_scene / "board.yaml"), 320, 240, bm.BoardConfig(n_voxels=200_000, work_width=160),
+                         trace=lambda i, stage, m: traced.append((i, stage, m.shape)))
     assert len(seen) == len(ids) and all(m.shape == (120, 160) for m in seen.values())
+    # the trace: the stages at the work size, "final" (once per frame) at the frame's size
+    assert sorted((i, shape) for i, stage, shape in traced if stage == "final") == [(i, (240, 320)) for i in ids]
+    assert {shape for _, stage, shape in traced if stage != "final"} == {(120, 160)}
     ious = []
     for k, i in enumerate(ids):
         assert res.masks[i].shape == (240, 320) and res.masks[i].dtype == bool

@@ -56,8 +56,10 @@ Limit: where the object's surface and the board behind it look the same pixel fo
 shows the outline there, and the mask follows what the other views carved. A white mug's rim over
 the white paper (both 245-255 in every channel, clipped: synthetic ``thin`` seeds 1 and 3) is lost by
 its thickness, 3-4 px at 640 px width, in the frames where it lies over the paper, and the hull's own
-outline there is no better (3 px over to 4 px short). Those frames were 19 of the 36 boxes more than
-2 px off in ``benchmarks/label_quality.py`` at 150 frames (11 rows, 1650 frames).
+outline there is no better (3 px over to 4 px short). Those frames were 19 of the 50 boxes more than
+2 px off in ``benchmarks/label_quality.py`` at 150 frames (5 objects x seeds 0-4, 3750 frames); a
+dark surface over the black print is the same case (dark seed 1, 4 frames: the hull right, the trim
+takes the frame's word for it).
 
 Conventions: world = board frame (OpenCV's, mm; z into the table, so the object is at z < 0);
 ``cam_from_board`` (4, 4) mm; OpenCV pinhole ``K`` (3, 3); images (H, W, 3) uint8 RGB.

@@ -9,7 +9,7 @@ within 2 px). With --out and --show, a PNG per frame shown: the frame, then each
 GT, blue: GT missed), cropped to the object.
 
     python benchmarks/label_trace.py --object thin --seed 3 [--frames 150] [--size 640x480]
-        [--work /tmp/nerfpose_label_bench] [--show 91,103] [--out /tmp/trace]
+        [--work /tmp/nerfpose_label_bench] [--show 91,103] [--out /tmp/trace] [--zoom 2]
 
 The capture is the one ``benchmarks/label_quality.py`` makes and caches under the same --work.
 """
@@ -45,21 +45,25 @@ def culprit(rows: list[tuple[str, np.ndarray, float, int]], limit: float = 2.0) 
 
 
 def sheet(rgb: np.ndarray, gt: np.ndarray, masks: list[tuple[str, np.ndarray]], pad: int = 15,
-          cols: int = 4) -> np.ndarray:
+          cols: int = 4, zoom: int = 1) -> np.ndarray:
     """(rows * h, cols * w, 3) uint8 RGB: the frame and each mask over it (red: beyond GT, blue: GT
-    missed), cropped about the object, ``cols`` tiles a row, the stage's name written in each."""
+    missed), cropped about the object and enlarged ``zoom`` times (each pixel a block), ``cols`` tiles
+    a row, the stage's name written in each."""
     import cv2
 
     ys, xs = np.nonzero(gt)
     y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, gt.shape[0])
     x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, gt.shape[1])
-    tiles = [rgb[y0:y1, x0:x1].copy()]
+    def big(t):
+        return np.ascontiguousarray(np.repeat(np.repeat(t, zoom, 0), zoom, 1))
+
+    tiles = [big(rgb[y0:y1, x0:x1])]
     for name, m in masks:
         ov = rgb.copy()
         ov[m & gt] = ov[m & gt] // 2 + 60
         ov[m & ~gt] = (255, 0, 0)
         ov[gt & ~m] = (0, 0, 255)
-        t = np.ascontiguousarray(ov[y0:y1, x0:x1])
+        t = big(ov[y0:y1, x0:x1])
         cv2.putText(t, name, (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1, cv2.LINE_AA)
         tiles.append(t)
     tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % cols)
@@ -75,6 +79,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/nerfpose_label_bench"))
     ap.add_argument("--show", default="", help="frames to print stage by stage (default: those over 2 px)")
     ap.add_argument("--out", type=Path, help="write a PNG sheet per shown frame here")
+    ap.add_argument("--zoom", type=int, default=2, help="the sheets' pixels enlarged this many times")
     args = ap.parse_args()
     if args.out is not None and not args.show:
         ap.error("--out writes the frames given with --show (keeping every stage of every frame would not fit)")
@@ -121,7 +126,7 @@ def main() -> None:
 
         args.out.mkdir(parents=True, exist_ok=True)
         for i, masks in kept.items():
-            png = sheet(scene.rgb(i), gts[i], masks)
+            png = sheet(scene.rgb(i), gts[i], masks, zoom=max(args.zoom, 1))
             cv2.imwrite(str(args.out / f"{args.object}_s{args.seed}_f{i:06d}.png"), png[..., ::-1])
         print(f"sheets in {args.out}")
 

@@ -54,6 +54,7 @@ def sheet(rgb: np.ndarray, gt: np.ndarray, masks: list[tuple[str, np.ndarray]], 
     ys, xs = np.nonzero(gt)
     y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, gt.shape[0])
     x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, gt.shape[1])
+
     def big(t):
         return np.ascontiguousarray(np.repeat(np.repeat(t, zoom, 0), zoom, 1))
 
@@ -93,6 +94,8 @@ def main() -> None:
     _, scene_dir, scene, cams, spec = synth_capture(args.object, args.seed, args.frames, size, args.work)
     ids = scene.im_ids
     show = {int(x) for x in args.show.split(",") if x}
+    if show - set(ids):
+        ap.error(f"--show: no frame {sorted(show - set(ids))} in {scene_dir} (frames {ids[0]}..{ids[-1]})")
     gts: dict[int, np.ndarray] = {}
     rows: dict[int, list] = {i: [] for i in ids}
     kept: dict[int, list] = {i: [] for i in show}

@@ -121,9 +121,9 @@ def main() -> None:
             print(f"       {name:18s} " + " ".join(f"{v:+{w}.0f}" if np.isfinite(v) else " " * (w - 1) + "-"
                                                for v, w in zip(e, (5, 5, 5, 6))) + f" {iou:7.4f} {n:7d}")
     print(f"\n{len(over)} of {len(ids)} boxes more than 2 px off; the stage that put the worst edge there:")
-    for stage, n in Counter(culprit(rows[i])[0] for i in over).most_common():
-        print(f"  {stage:18s} {n:3d}  " + ", ".join(f"f{i}:{culprit(rows[i])[1]}" for i in over
-                                                     if culprit(rows[i])[0] == stage))
+    made = {i: culprit(rows[i]) for i in over}
+    for stage, n in Counter(s for s, _ in made.values()).most_common():
+        print(f"  {stage:18s} {n:3d}  " + ", ".join(f"f{i}:{e}" for i, (s, e) in made.items() if s == stage))
     if args.out is not None and kept:
         import cv2
 

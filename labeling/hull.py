@@ -233,7 +233,8 @@ def carve_points(
             u = K[0, 0] * p[:, 0] / z + K[0, 1] * p[:, 1] / z + K[0, 2]
             vv = K[1, 1] * p[:, 1] / z + K[1, 2]
         ok = (z > 1e-6) & (u >= 0) & (u <= W - 1) & (vv >= 0) & (vv <= H - 1)
-        n_image += ok
+        if min_image_frac > 0:
+            n_image += ok
         if valid_maps is not None and valid_maps[v] is not None and ok.any():
             iu = np.round(u[ok]).astype(np.int64)
             iv = np.round(vv[ok]).astype(np.int64)

@@ -59,7 +59,12 @@ its thickness, 3-4 px at 640 px width, in the frames where it lies over the pape
 outline there is no better (3 px over to 4 px short). Those frames were 19 of the 50 boxes more than
 2 px off in ``benchmarks/label_quality.py`` at 150 frames (5 objects x seeds 0-4, 3750 frames); a
 dark surface over the black print is the same case (dark seed 1, 4 frames: the hull right, the trim
-takes the frame's word for it).
+takes the frame's word for it). Taking the paper near the clip (predicted within 5 grey levels of 255,
+seen within 10) for no evidence does not help: as UNKNOWN (no vote, no trim) it kept the rim in 6 of
+thin seed 3's 14 frames at 150 frames, but the paper seen through the mug's handle is then neither
+carved nor trimmed (thin seed 1, 40 frames: IoU median 0.9822 -> 0.9793, p5 0.9658 -> 0.9528, the
+hole filled: 340-820 px more in 7 frames); as no vote in the carving only, the same loss and no box
+gained (thin seeds 1 and 3 at 40 frames: 1 and 4 boxes over 2 px either way).
 
 Conventions: world = board frame (OpenCV's, mm; z into the table, so the object is at z < 0);
 ``cam_from_board`` (4, 4) mm; OpenCV pinhole ``K`` (3, 3); images (H, W, 3) uint8 RGB.

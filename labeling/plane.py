@@ -165,19 +165,35 @@ def predict_from_others(lin_i: np.ndarray, xy_i: np.ndarray, hit_i: np.ndarray, 
         valid.append(ok)
     if not stack:
         return np.zeros_like(lin_i), np.zeros((H, W), np.int32)
-    S = np.stack(stack)  # (J, H, W, 3)
-    Vd = np.stack(valid)  # (J, H, W)
-    count = Vd.sum(0)
-    S = np.where(Vd[..., None], S, np.nan)
     # median by channel sum order would be nicer; the per-channel median is close enough
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            pred = np.nanmedian(S, axis=0)
+    pred, count = median_of_valid(np.stack(stack), np.stack(valid))
     pred = np.where((count >= min_valid)[..., None], pred, 0.0).astype(np.float32)
     return pred, count
+
+
+def median_of_valid(S: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel and channel, the median of the frames that are valid there.
+
+    The same values as ``np.nanmedian`` over axis 0 with the invalid entries NaN (the mean of the two
+    middle values for an even count, NaN where no frame is valid), by one sort along the few frames.
+    ``nanmedian`` takes its masked-array path for a short axis and warns once per pixel no frame
+    predicts, which made it a third of the board method's time: ``label_board`` on 40 frames at
+    640 x 480 (synthetic box, seed 0; medians of 2 runs each, interleaved) 117 s with it, 81 s with
+    this, the same masks.
+
+    Args:
+        S: (J, H, W, C) float values. valid: (J, H, W) bool.
+    Returns:
+        (H, W, C) medians (S's dtype) and (H, W) int counts of valid frames.
+    """
+    count = valid.sum(0)
+    ordered = np.sort(np.where(valid[..., None], S, np.nan), axis=0)  # NaN last
+    shape = (1,) + ordered.shape[1:]
+    lo = np.broadcast_to(np.maximum((count - 1) // 2, 0)[None, ..., None], shape)
+    hi = np.broadcast_to((count // 2)[None, ..., None], shape)
+    a = np.take_along_axis(ordered, lo, 0)[0]
+    b = np.take_along_axis(ordered, hi, 0)[0]
+    return (a + b) * ordered.dtype.type(0.5), count
 
 
 def _remap_linear(img_j: np.ndarray, mx: np.ndarray, my: np.ndarray, ok: np.ndarray) -> np.ndarray:

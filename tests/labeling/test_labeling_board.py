@@ -7,7 +7,13 @@ import numpy as np
 from nerfpose.capture.board import load_board
 from nerfpose.datasets.bop_io import load_mask, load_rgb, load_scene_camera
 from nerfpose.geometry import look_at
-from nerfpose.labeling.plane import pick_partners, plane_points, predict_from_others, project_plane
+from nerfpose.labeling.plane import (
+    median_of_valid,
+    pick_partners,
+    plane_points,
+    predict_from_others,
+    project_plane,
+)
 
 
 def test_plane_points_round_trip():
@@ -19,6 +25,31 @@ def test_plane_points_round_trip():
     us, vs = np.meshgrid(np.arange(320.0), np.arange(240.0))
     assert np.all(front[hit])
     assert np.abs(u - us)[hit].max() < 1e-2 and np.abs(v - vs)[hit].max() < 1e-2
+
+
+def test_median_of_valid_is_nanmedian_without_its_warnings():
+    """Odd and even counts of valid frames (the mean of the two middle values), none (NaN), one; the
+    same values as np.nanmedian, to the bit, and no warning for the empty pixels."""
+    import warnings
+
+    rng = np.random.default_rng(3)
+    S = rng.normal(0.5, 0.3, (6, 40, 50, 3)).astype(np.float32)
+    valid = rng.random((6, 40, 50)) < 0.5
+    valid[:, 0] = False  # no frame
+    valid[:, 1] = False
+    valid[2, 1] = True  # one frame
+    valid[:, 2] = True  # all six
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = np.nanmedian(np.where(valid[..., None], S, np.nan), axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        med, count = median_of_valid(S, valid)
+    assert med.dtype == np.float32 and np.array_equal(count, valid.sum(0))
+    assert set(np.unique(count)) >= {0, 1, 2, 3, 4, 6}
+    assert np.array_equal(np.isnan(med), np.isnan(ref)) and np.isnan(med[0]).all()
+    assert np.array_equal(med[count > 0], ref[count > 0])
+    assert np.array_equal(med[1], S[2, 1])
 
 
 def test_plane_prediction_of_a_flat_scene():

@@ -182,7 +182,7 @@ def median_of_valid(S: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.nd
     this, the same masks.
 
     Args:
-        S: (J, H, W, C) float values. valid: (J, H, W) bool.
+        S: (J, H, W, C) float values, finite where valid. valid: (J, H, W) bool.
     Returns:
         (H, W, C) medians (S's dtype) and (H, W) int counts of valid frames.
     """

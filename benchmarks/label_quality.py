@@ -32,6 +32,14 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def image_size(text: str) -> tuple[int, int]:
+    """``WxH`` (e.g. ``640x480``) -> (w, h), for argparse (a bad value: usage error, exit 2)."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise argparse.ArgumentTypeError(f"not WIDTHxHEIGHT in pixels: {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
 def synth_capture(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path):
     """The synthetic capture of ``obj``/``seed`` (made once, cached under ``work``): its folder, train
     scene folder, scene, cameras and board."""
@@ -122,7 +130,7 @@ def main() -> None:
     ap.add_argument("--objects", default="blob,box,cylinder,thin,dark")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--frames", type=int, default=150)
-    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--size", type=image_size, default="640x480", help="WIDTHxHEIGHT (default 640x480)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/nerfpose_label_bench"))
     ap.add_argument("--refine", default="none", choices=("none", "grabcut"))
     ap.add_argument("--work-width", type=int, default=640,
@@ -132,7 +140,7 @@ def main() -> None:
                     help="keep each capture's masks (board_masks_<refine>.npz beside it, under --work)")
     ap.add_argument("--no-synth", action="store_true")
     args = ap.parse_args()
-    size = tuple(int(x) for x in args.size.lower().split("x"))
+    size = args.size
     args.work.mkdir(parents=True, exist_ok=True)
     if not args.no_synth:
         print(f"board method, {args.frames} frames at {size[0]}x{size[1]}, IoU vs GT mask_visib "

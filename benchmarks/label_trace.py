@@ -28,7 +28,15 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from label_quality import box_edges, synth_capture  # noqa: E402
+from label_quality import box_edges, image_size, synth_capture  # noqa: E402
+
+
+def frame_ids(text: str) -> set[int]:
+    """``91,103`` -> {91, 103}, for argparse (a bad value: usage error, exit 2)."""
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not all(x.isdigit() for x in items):
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of frame ids: {text!r}")
+    return {int(x) for x in items}
 
 
 def culprit(rows: list[tuple[str, np.ndarray, float, int]], limit: float = 2.0) -> tuple[str, str]:
@@ -76,9 +84,10 @@ def main() -> None:
     ap.add_argument("--object", default="thin")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--frames", type=int, default=150)
-    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--size", type=image_size, default="640x480", help="WIDTHxHEIGHT (default 640x480)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/nerfpose_label_bench"))
-    ap.add_argument("--show", default="", help="frames to print stage by stage (default: those over 2 px)")
+    ap.add_argument("--show", type=frame_ids, default=set(),
+                    help="frames to print stage by stage, e.g. 91,103 (default: those over 2 px)")
     ap.add_argument("--out", type=Path, help="write a PNG sheet per shown frame here")
     ap.add_argument("--zoom", type=int, default=2, help="the sheets' pixels enlarged this many times")
     args = ap.parse_args()
@@ -89,11 +98,11 @@ def main() -> None:
     from nerfpose.labeling.board_method import BoardConfig, label_board
     from nerfpose.labeling.hull import mask_iou
 
-    size = tuple(int(x) for x in args.size.lower().split("x"))
+    size = args.size
     args.work.mkdir(parents=True, exist_ok=True)
     _, scene_dir, scene, cams, spec = synth_capture(args.object, args.seed, args.frames, size, args.work)
     ids = scene.im_ids
-    show = {int(x) for x in args.show.split(",") if x}
+    show = args.show
     if show - set(ids):
         ap.error(f"--show: no frame {sorted(show - set(ids))} in {scene_dir} (frames {ids[0]}..{ids[-1]})")
     gts: dict[int, np.ndarray] = {}

@@ -1,0 +1,70 @@
+"""Write a benchmark's figures into ``benchmarks/RESULTS.md``, one section per benchmark.
+
+Each benchmark script calls :func:`record` once at the end of a run; the section named ``name`` is
+replaced (or appended) with the command line, machine, date, commit and the script's own Markdown
+table, so that measured figures live in one report written by the scripts, not in code or docs.
+Sections are delimited by ``<!-- section: NAME -->`` / ``<!-- end: NAME -->`` markers; the rest of the
+file is left as it is. The file is rewritten atomically (temp file, then rename).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+_HEADER = ("# Benchmark results\n\nWritten by the scripts in `benchmarks/` (each section by the script it "
+           "names, via `benchmarks/results.py`); do not edit a section by hand, re-run its script.\n")
+
+
+def machine() -> str:
+    """One line describing this machine: CPU model, core count, OS, Python."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+
+def commit() -> str:
+    """Short hash of HEAD of the repository the script lives in (``+dirty`` if the tree has changes)."""
+    repo = RESULTS.parents[1]
+    try:
+        h = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True,
+                           text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return h + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def render_section(name: str, body: str, command: str | None = None) -> str:
+    """The Markdown of one section (markers included) for ``name`` with ``body`` (the script's table)."""
+    cmd = command if command is not None else " ".join(["python", *sys.argv])
+    date = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return (f"<!-- section: {name} -->\n## {name}\n\n- command: `{cmd}`\n- machine: {machine()}\n"
+            f"- date: {date}\n- commit: {commit()}\n\n{body.strip()}\n<!-- end: {name} -->\n")
+
+
+def record(name: str, body: str, command: str | None = None, path: Path | None = None) -> Path:
+    """Replace (or append) section ``name`` of RESULTS.md with ``body``; returns the file written."""
+    path = Path(path) if path is not None else RESULTS
+    text = path.read_text() if path.exists() else _HEADER
+    new = render_section(name, body, command)
+    pat = re.compile(rf"<!-- section: {re.escape(name)} -->\n.*?<!-- end: {re.escape(name)} -->\n", re.S)
+    text = pat.sub(lambda _m: new, text, count=1) if pat.search(text) else text.rstrip("\n") + "\n\n" + new
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path

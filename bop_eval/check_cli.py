@@ -1,5 +1,7 @@
 """Validate a BOP result CSV as the BOP server would, listing every problem (exit 2 if any).
 
+A ``.json`` / ``.json.gz`` file is a BOP22 COCO result: checked by ``coco_cli.check_coco_file``.
+
 Checks the file name (``METHOD_DATASET-SPLIT[-TYPE][_ANY].csv``), every line's syntax (7 fields, numbers,
 9 values of R, 3 of t), R close to a rotation, NaN scores, per-image times; warns about non-finite poses,
 rows for scenes, images or objects that are not evaluation targets, and more than 100 estimates per
@@ -18,7 +20,7 @@ from nerfpose.errors import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("results", type=Path, help="result CSV file")
+    parser.add_argument("results", type=Path, help="result CSV file (BOP19), or COCO .json / .json.gz (BOP22)")
     parser.add_argument("--datasets-root", type=Path, required=True, help="folder holding the BOP datasets")
     parser.add_argument("--dataset", help="dataset name (default: from the file name)")
     parser.add_argument("--split", help="split (default: from the file name)")
@@ -130,7 +132,10 @@ def check_file(path: Path, datasets_root: Path, dataset=None, split=None, split_
 def run(args: argparse.Namespace) -> int:
     if not args.results.is_file():
         raise InputError("result file not found", file=args.results)
-    problems, warnings = check_file(args.results, args.datasets_root, args.dataset, args.split, args.split_type,
+    from nerfpose.bop_eval.coco_cli import check_coco_file, is_coco_file
+
+    check = check_coco_file if is_coco_file(args.results) else check_file
+    problems, warnings = check(args.results, args.datasets_root, args.dataset, args.split, args.split_type,
                                     args.targets)
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)

@@ -38,8 +38,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--errors", default="vsd,mssd,mspd",
                         help="comma-separated errors: vsd, mssd, mspd (BOP19 AR), add (ADD, 0.1 d), adi (ADD-S), "
                              "ad, rete (n deg n cm). Default: vsd,mssd,mspd")
-    parser.add_argument("--task", default="bop19", choices=["bop19", "bop24", "all"],
-                        help="bop19 (localisation AR), bop24 (detection mAP over mssd/mspd) or all")
+    parser.add_argument("--task", default="bop19", choices=["bop19", "bop24", "all", "bop22"],
+                        help="bop19 (localisation AR), bop24 (detection mAP over mssd/mspd) or all; bop22: 2D "
+                             "detection (bbox) and segmentation (RLE) COCO AP/AR of COCO result JSONs, as the "
+                             "toolkit's eval_bop22_coco.py")
+    parser.add_argument("--stream", help="per-stream datasets (scene_gt_{stream}.json...): the stream to evaluate "
+                                         "(default: the toolkit's eval stream, else the scene's only one)")
+    parser.add_argument("--bbox-type", default="amodal", choices=["amodal", "modal"],
+                        help="bop22 bbox GT: amodal (full mask, the default, as the toolkit) or modal "
+                             "(scene_gt_coco_modal.json)")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes for the error computation, split by image (default 1: this process)")
     parser.add_argument("--align", type=Path,
@@ -119,6 +126,10 @@ def errors_and_tasks(args: argparse.Namespace) -> tuple[tuple[str, ...], tuple[s
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.task == "bop22":
+        from nerfpose.bop_eval.coco_cli import run_bop22
+
+        return run_bop22(args)
     from nerfpose.bop_eval.data import load_eval_data
     from nerfpose.bop_eval.evaluate import evaluate
     from nerfpose.bop_eval.results_check import parse_result_name
@@ -156,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
             res, align_warnings = apply_alignment(res, alignments)
         key = (dataset, split, split_type, str(args.targets))
         if key not in data_cache:
-            data_cache[key] = load_eval_data(args.datasets_root, dataset, split, split_type, args.targets)
+            data_cache[key] = load_eval_data(args.datasets_root, dataset, split, split_type, args.targets,
+                                             stream=getattr(args, "stream", None))
         log.info("evaluating %s (%d estimates; dataset %s, split %s)", path.name, len(res), dataset, split)
         out = evaluate(res, args.datasets_root, dataset, split, names, args.targets, tasks=tasks,
                        split_type=split_type, workers=args.workers, data=data_cache[key])

@@ -19,6 +19,7 @@ from nerfpose.datasets.bop_io import (
     load_test_targets,
 )
 from nerfpose.datasets.registry import DatasetInfo, get_dataset_info
+from nerfpose.datasets.streams import scene_stream, stream_dir, stream_file
 from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,8 @@ class EvalData:
     models_info: dict
     models_dir: Path
     max_sym_disc_step: float = MAX_SYM_DISC_STEP
+    #: scene_id -> the stream its files were read from (None: classic layout); nerfpose.datasets.streams.
+    scene_streams: dict[int, str | None] = field(default_factory=dict)
     _models: dict[int, EvalModel] = field(default_factory=dict, repr=False)
 
     @property
@@ -96,17 +99,23 @@ class EvalData:
         return m
 
     def depth_path(self, k: int) -> Path:
-        return self.split_dir / f"{int(self.im_scene[k]):06d}" / "depth" / f"{int(self.im_id[k]):06d}{self.info.depth_ext}"
+        sdir = self.split_dir / f"{int(self.im_scene[k]):06d}"
+        st = self.scene_streams.get(int(self.im_scene[k]))
+        ddir = stream_dir(sdir, "depth", st) if st and stream_dir(sdir, "depth", st).is_dir() else sdir / "depth"
+        return ddir / f"{int(self.im_id[k]):06d}{self.info.depth_ext}"
 
 
 def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test", split_type: str | None = None,
-                   targets: str | Path | None = None, max_sym_disc_step: float = MAX_SYM_DISC_STEP) -> EvalData:
+                   targets: str | Path | None = None, max_sym_disc_step: float = MAX_SYM_DISC_STEP,
+                   stream: str | None = None) -> EvalData:
     """Read the targets, the GT of every target image and models_info of a dataset.
 
     Args:
         datasets_root: folder holding ``DATASET/`` folders. dataset: name (``lmo``...).
         split: ``test``. split_type: e.g. ``primesense`` for ``test_primesense``.
         targets: targets file (default: ``DATASET/test_targets_bop19.json``).
+        stream: per-stream layout (``scene_gt_{stream}.json``...): the stream to read; None: as
+            :func:`nerfpose.datasets.streams.scene_stream` picks (classic files, the toolkit's eval stream).
     """
     root = Path(datasets_root) / ("hb" if dataset == "hbs" else dataset)
     if not root.is_dir():
@@ -133,22 +142,26 @@ def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test",
 
     im_scene, im_id, im_K, im_ds = [], [], [], []
     g_img, g_id, g_obj, g_R, g_t, g_vis = [], [], [], [], [], []
+    streams: dict[int, str | None] = {}
     for scene_id, ims in scene_images.items():
         sdir = split_dir / f"{scene_id:06d}"
         if not sdir.is_dir():
             raise InputError(f"scene {scene_id} of the targets file has no folder", file=sdir,
                              field="scene_id", hint=f"targets: {targets_path}")
-        gt = load_scene_gt(sdir / "scene_gt.json")
-        gti = load_scene_gt_info(sdir / "scene_gt_info.json")
-        cams = load_scene_camera(sdir / "scene_camera.json")
+        st = scene_stream(dataset, sdir, scene_id, stream)
+        streams[scene_id] = st
+        f_gt, f_gti, f_cam = (stream_file(sdir, b, st) for b in ("scene_gt", "scene_gt_info", "scene_camera"))
+        gt = load_scene_gt(f_gt)
+        gti = load_scene_gt_info(f_gti)
+        cams = load_scene_camera(f_cam)
         for im in ims:
-            for fname, d in (("scene_gt.json", gt), ("scene_gt_info.json", gti), ("scene_camera.json", cams)):
+            for fpath, d in ((f_gt, gt), (f_gti, gti), (f_cam, cams)):
                 if im not in d:
-                    raise InputError(f"target image {im} (scene {scene_id}) is missing", file=sdir / fname,
+                    raise InputError(f"target image {im} (scene {scene_id}) is missing", file=fpath,
                                      field=str(im))
             if len(gti[im]) != len(gt[im]):
-                raise InputError(f"image {im}: {len(gti[im])} entries but scene_gt.json has {len(gt[im])}",
-                                 file=sdir / "scene_gt_info.json", field=str(im))
+                raise InputError(f"image {im}: {len(gti[im])} entries but {f_gt.name} has {len(gt[im])}",
+                                 file=f_gti, field=str(im))
             k = len(im_scene)
             im_scene.append(scene_id)
             im_id.append(im)
@@ -170,5 +183,5 @@ def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test",
         gt_image=np.array(g_img, np.int64), gt_id=np.array(g_id, np.int64), gt_obj=np.array(g_obj, np.int64),
         gt_R=np.array(g_R, np.float64).reshape(-1, 3, 3), gt_t=np.array(g_t, np.float64).reshape(-1, 3),
         gt_visib=np.array(g_vis, np.float64), quota=quota, models_info=models_info, models_dir=models_dir,
-        max_sym_disc_step=max_sym_disc_step,
+        max_sym_disc_step=max_sym_disc_step, scene_streams=streams,
     )

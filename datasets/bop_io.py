@@ -230,8 +230,38 @@ class SceneCamera:
         return T
 
 
+#: ``cam_model.projection_model_type`` values (BOP-H3 ``scene_camera_{stream}.json``) that are a plain
+#: pinhole ``[fx, fy, cx, cy]``: the evaluator's projection. Anything else (HOT3D's
+#: ``CameraModelType.FISHEYE624``) or a pinhole with non-zero distortion is refused.
+PINHOLE_MODEL_TYPES = ("PinholePlane", "PinholePlaneCameraModel", "Pinhole", "CameraModelType.LINEAR", "Linear")
+
+
+def pinhole_K_of_cam_model(cm: Any, path: Path, fld: str) -> np.ndarray:
+    """K (3, 3) of a BOP-H3 ``cam_model`` entry with a pinhole projection (``projection_params``
+    ``[fx, fy, cx, cy, 0...]``); InputError naming ``fld`` for a model the evaluator cannot project."""
+    cm = _as_dict(cm, path, f"{fld} (camera model)")
+    kind = _get(cm, "projection_model_type", path, fld)
+    if not isinstance(kind, str) or kind.lower() not in {k.lower() for k in PINHOLE_MODEL_TYPES}:
+        raise InputError(f"camera model {_short(kind)} is not a pinhole: the evaluator cannot project it "
+                         f"(accepted: {', '.join(PINHOLE_MODEL_TYPES)})", file=path,
+                         field=fld + "/projection_model_type")
+    prm = _floats(_get(cm, "projection_params", path, fld), None, path, fld + "/projection_params")
+    if len(prm) < 4:
+        raise InputError("a pinhole needs projection_params [fx, fy, cx, cy]", file=path,
+                         field=fld + "/projection_params")
+    if np.any(prm[4:] != 0):
+        raise InputError("pinhole with distortion coefficients: the evaluator cannot project it", file=path,
+                         field=fld + "/projection_params")
+    fx, fy, cx, cy = prm[:4]
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
 def load_scene_camera(path: PathLike) -> dict[int, SceneCamera]:
-    """Read ``scene_camera.json`` -> {im_id: SceneCamera}."""
+    """Read ``scene_camera.json`` (or a stream's ``scene_camera_{stream}.json``) -> {im_id: SceneCamera}.
+
+    An entry gives ``cam_K`` or (BOP-H3) ``cam_model``; a ``cam_model`` must be a pinhole
+    (:func:`pinhole_K_of_cam_model`), a fisheye is refused naming the file and key.
+    """
     path = Path(path)
     d = _as_dict(load_json(path), path, "image id -> camera")
     out: dict[int, SceneCamera] = {}
@@ -239,7 +269,13 @@ def load_scene_camera(path: PathLike) -> dict[int, SceneCamera]:
         im_id = _int_key(key, path, "image id")
         v = _as_dict(v, path, f"camera of image {im_id}")
         pre = f"{im_id}/"
-        K = _floats(_get(v, "cam_K", path, f"image {im_id}"), 9, path, pre + "cam_K").reshape(3, 3)
+        if "cam_K" not in v and "cam_model" in v:
+            K = pinhole_K_of_cam_model(v["cam_model"], path, pre + "cam_model")
+        else:
+            if "cam_model" in v:
+                raise InputError("both 'cam_K' and 'cam_model' are given (the toolkit allows one)", file=path,
+                                 field=pre + "cam_model")
+            K = _floats(_get(v, "cam_K", path, f"image {im_id}"), 9, path, pre + "cam_K").reshape(3, 3)
         R = t = None
         if "cam_R_w2c" in v or "cam_t_w2c" in v:
             R = _floats(_get(v, "cam_R_w2c", path, f"image {im_id}"), 9, path, pre + "cam_R_w2c").reshape(3, 3)

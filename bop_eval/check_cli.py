@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", help="split (default: from the file name)")
     parser.add_argument("--split-type", help="split type (default: from the file name)")
     parser.add_argument("--targets", type=Path, help="targets file (default: DATASET/test_targets_bop19.json)")
+    parser.add_argument("--stream", help="per-stream datasets (scene_gt_{stream}.json...): the stream to check against")
 
 
 def parse_lines(text: str, path: str):
@@ -63,8 +64,8 @@ def parse_lines(text: str, path: str):
     return res, problems
 
 
-def check_file(path: Path, datasets_root: Path, dataset=None, split=None, split_type=None, targets=None
-               ) -> tuple[list[InputError], list[str]]:
+def check_file(path: Path, datasets_root: Path, dataset=None, split=None, split_type=None, targets=None,
+               stream=None) -> tuple[list[InputError], list[str]]:
     """All problems and warnings of one result file."""
     from nerfpose.bop_eval.data import load_eval_data
     from nerfpose.bop_eval.evaluate import BOP24_DEFAULT_MAX_PER_IMAGE, _row_images
@@ -98,7 +99,7 @@ def check_file(path: Path, datasets_root: Path, dataset=None, split=None, split_
         problems.append(InputError("no estimates in the file", file=path))
     if dataset is not None and split is not None:
         try:
-            data = load_eval_data(datasets_root, dataset, split, split_type, targets)
+            data = load_eval_data(datasets_root, dataset, split, split_type, targets, stream=stream)
         except InputError as e:
             problems.append(e)
             data = None
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
 
     check = check_coco_file if is_coco_file(args.results) else check_file
     problems, warnings = check(args.results, args.datasets_root, args.dataset, args.split, args.split_type,
-                                    args.targets)
+                               args.targets, stream=args.stream)
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     for p in problems:

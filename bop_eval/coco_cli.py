@@ -134,8 +134,8 @@ def run_bop22(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_coco_file(path: Path, datasets_root: Path, dataset=None, split=None, split_type=None, targets=None
-                    ) -> tuple[list[InputError], list[str]]:
+def check_coco_file(path: Path, datasets_root: Path, dataset=None, split=None, split_type=None, targets=None,
+                    stream=None) -> tuple[list[InputError], list[str]]:
     """Every problem and warning of a BOP22 COCO result file (for ``nerfpose check-results``): the file
     name, the toolkit's checks of each entry and of each track it carries, RLE sizes against the target
     images; warnings for entries outside the targets and for objects the dataset lacks."""
@@ -164,7 +164,7 @@ def check_coco_file(path: Path, datasets_root: Path, dataset=None, split=None, s
     gt = None
     if dataset is not None and split is not None:
         try:
-            gt = load_coco_gt(datasets_root, dataset, split, split_type, targets)
+            gt = load_coco_gt(datasets_root, dataset, split, split_type, targets, stream=stream)
         except InputError as e:
             problems.append(e)
     probs = entry_problems(entries, path, gt.image_sizes if gt is not None else None)

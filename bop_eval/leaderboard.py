@@ -514,8 +514,10 @@ def _html_table(rows: Sequence[dict], table_id: str) -> str:
             f'<tbody>\n{chr(10).join(body)}\n</tbody></table></div>')
 
 
-def to_html(groups: dict[tuple[str, str, str], list[Entry]], title: str = "nerfpose leaderboard") -> str:
-    """The self-contained leaderboard page (sortable tables and embedded PNG plots)."""
+def to_html(groups: dict[tuple[str, str, str], list[Entry]], title: str = "nerfpose leaderboard",
+            extra_html: str = "") -> str:
+    """The self-contained leaderboard page (sortable tables and embedded PNG plots); ``extra_html``
+    (already escaped sections, e.g. the BOP22 tables of :mod:`nerfpose.bop_eval.leaderboard_coco`) follows."""
     from nerfpose import __version__
 
     esc = html.escape
@@ -537,5 +539,7 @@ def to_html(groups: dict[tuple[str, str, str], list[Entry]], title: str = "nerfp
         parts.append("<h3>Per object and error</h3>")
         parts.append(_html_table(object_rows(g), f"objects-{gi}"))
         parts.append("</section>")
+    if extra_html:
+        parts.append(extra_html)
     parts.append(f"<script>{_SORT_JS}</script></body></html>")
     return "\n".join(parts) + "\n"

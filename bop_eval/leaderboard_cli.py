@@ -17,7 +17,8 @@ from nerfpose.errors import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("results", nargs="+", type=Path, help="result CSV files (BOP19 format)")
+    parser.add_argument("results", nargs="+", type=Path,
+                        help="result CSV files (BOP19 format); COCO .json/.json.gz files (BOP22) get the 2D tracks' tables")
     parser.add_argument("--datasets-root", type=Path, required=True, help="folder holding the BOP dataset folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder (leaderboard.* and cache/)")
     parser.add_argument("--dataset", help="dataset name for every file (default: from each file name)")
@@ -32,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="processes for the error computation (default 1)")
     parser.add_argument("--no-cache", action="store_true", help="evaluate everything again (the cache is rewritten)")
     parser.add_argument("--title", default="nerfpose leaderboard", help="page title")
+    parser.add_argument("--bbox-type", default="amodal", choices=["amodal", "modal"], help="BOP22 bbox GT type")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,6 +46,15 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise InputError("--out exists and is not a folder", file=args.out, field="out")
     cache = args.out / "cache"
+    from nerfpose.bop_eval import leaderboard_coco as lbc
+    from nerfpose.bop_eval.coco_cli import is_coco_file
+
+    coco_files = [p for p in args.results if is_coco_file(p)]
+    args.results = [p for p in args.results if not is_coco_file(p)]
+    coco_entries = lbc.evaluate_coco_many(
+        coco_files, args.datasets_root, None if args.no_cache else cache, dataset=args.dataset, split=args.split,
+        split_type=args.split_type, targets=args.targets, bbox_type=args.bbox_type) if coco_files else []
+    coco_groups = lbc.coco_groups(coco_entries)
     bar = tqdm(total=len(args.results), desc="evaluating", unit="file", leave=False)
     evaluated = []
 
@@ -67,14 +78,22 @@ def run(args: argparse.Namespace) -> int:
     groups = lb.group_entries(entries)
     # Render everything, then write (each file atomically).
     texts = {"leaderboard.csv": lb.to_csv(groups), "leaderboard.md": lb.to_markdown(groups),
-             "leaderboard.html": lb.to_html(groups, title=args.title)}
+             "leaderboard.html": lb.to_html(groups, title=args.title, extra_html=lbc.to_html_sections(coco_groups))}
+    if coco_groups:
+        texts["leaderboard.md"] += "\n" + lbc.to_markdown(coco_groups)
+        texts["leaderboard_bop22.csv"] = lbc.to_csv(coco_groups)
     for name, text in texts.items():
         write_text(args.out / name, text)
     for key, g in groups.items():
         print(f"== {lb._title(key)}")
         rows = lb.summary_rows(g)
         print_table([{k: v for k, v in r.items() if " obj " not in k} for r in rows])
-    print(f"{len(entries)} result file(s), {len(evaluated)} evaluated, {len(entries) - len(evaluated)} from the cache; "
+    for key, rows in coco_groups.items():
+        print(f"== {lbc._title(key)}")
+        print_table(rows)
+    n_coco_cached = sum(e.cached for e in coco_entries)
+    print(f"{len(entries) + len(coco_entries)} result file(s), {len(evaluated) + len(coco_entries) - n_coco_cached} "
+          f"evaluated, {len(entries) - len(evaluated) + n_coco_cached} from the cache; "
           f"leaderboard written to {args.out}/leaderboard.html (.md, .csv)")
     return 0
 

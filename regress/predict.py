@@ -116,6 +116,8 @@ class PredictConfig:
     threads: int = 0
     preview: bool = False
     preview_max: int = 50
+    coco: bool = False
+    """Also write ``{method}_{dataset}-{split}.json``: COCO detections of the masks (regress/coco_out.py)."""
 
 
 def result_filename(method: str, dataset: str, split: str) -> str:
@@ -204,6 +206,8 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
     images = [k for k in images if k[0] in scene_ids_ok]
     cams = {int(s.name): bop_io.load_scene_camera(s / "scene_camera.json") for s in sdirs}
     rows, times, solver_ms = [], [], []
+    coco_masks: list = []
+    coco_rows: list[dict] = []
     n_prev = 0
     for i, (sid, im_id) in enumerate(images):
         if progress is not None:
@@ -234,10 +238,17 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
                 ts = time.perf_counter()
                 res = regs[oid].solve(mp, nc, A, K, cfg.solver)
                 solver_ms.append(1e3 * (time.perf_counter() - ts))
+                if cfg.coco:
+                    coco_masks.append((sid, im_id, d, mp, A, res, rgb.shape))
                 if res is not None and np.all(np.isfinite(res.R)) and np.all(np.isfinite(res.t)):
                     ests.append((d, res))
         dt = time.perf_counter() - t0 + max((d.time_s for d in cand), default=0.0)
         times.append(dt)
+        if cfg.coco:
+            from nerfpose.regress.coco_out import coco_detections
+
+            coco_rows += coco_detections(coco_masks, dt, cfg.solver.mask_threshold)
+            coco_masks.clear()
         for d, res in ests:
             rows.append({"scene_id": sid, "im_id": im_id, "obj_id": d.obj_id, "score": float(res.score * d.score),
                          "R": res.R, "t": res.t, "time": dt})
@@ -246,6 +257,10 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
             n_prev += 1
     res = bop_io.Results.from_rows(rows)
     bop_io.save_results_csv(out_csv, res)
+    if cfg.coco:
+        from nerfpose.regress.coco_out import coco_filename, save_coco_results
+
+        save_coco_results(out_csv.with_name(coco_filename(out_csv.name)), coco_rows)
     return {"csv": str(out_csv), "images": len(images), "estimates": len(rows),
             "median_image_s": float(np.median(times)) if times else float("nan"),
             "median_solver_ms": float(np.median(solver_ms)) if solver_ms else float("nan")}

@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--preview", action="store_true")
     parser.add_argument("--preview-max", type=int, default=50)
+    parser.add_argument("--coco", action="store_true",
+                        help="also write OUT/{method}_{dataset}-{split}.json: COCO detections of the regressed masks "
+                             "(BOP22 format, for `nerfpose eval --task bop22`)")
     parser.add_argument("--seed", type=int, default=0)
 
 
@@ -54,7 +57,7 @@ def config_from_args(args):
                          crop_size=args.crop_size, targets=args.targets, scene_ids=args.scene_ids or None,
                          dataset_name=args.dataset_name, solver=solver, mask_renderer=args.mask_renderer,
                          device=args.device, threads=args.threads,
-                         preview=args.preview, preview_max=args.preview_max)
+                         preview=args.preview, preview_max=args.preview_max, coco=args.coco)
 
 
 def run(args) -> int:

@@ -130,3 +130,26 @@ def test_cli_defaults_match_the_config():
     add_arguments(args)
     a = args.parse_args(["root"])
     assert a.lr == cfg.lr and a.batch_size == cfg.batch_size and a.nocs_loss == cfg.nocs_norm
+
+
+def test_predict_coco_detections_are_graded_on_bop22(tiny_dataset, trained, tmp_path):
+    """--coco writes METHOD_DATASET-SPLIT.json next to the CSV: one entry per regressed detection, valid
+    for check-results and scored by eval --task bop22."""
+    root = tiny_dataset["root"]
+    out = tmp_path / "pred"
+    dets = [{"scene_id": 1, "image_id": i, "category_id": 1, "bbox": b.bbox_visib, "score": 0.9, "time": 0.01}
+            for i, lst in bop_io.load_scene_gt_info(root / "test" / "000001" / "scene_gt_info.json").items()
+            for b in lst]
+    (tmp_path / "dets.json").write_text(json.dumps(dets))
+    rc = main(["predict", str(root), "--checkpoint", str(trained), "--out", str(out), "--method", "smoke",
+               "--detections", str(tmp_path / "dets.json"), "--mask-threshold", "0", "--coco"])
+    assert rc == 0
+    f = out / f"smoke_{root.name}-test.json"
+    ents = json.loads(f.read_text())
+    assert len(ents) == len(bop_io.load_results_csv(f.with_suffix(".csv")))
+    assert all(e["category_id"] == 1 and sum(e["segmentation"]["counts"]) == 160 * 120 for e in ents)
+    assert main(["check-results", str(f), "--datasets-root", str(root.parent)]) == 0
+    pytest.importorskip("pycocotools")
+    assert main(["eval", "--task", "bop22", str(f), "--datasets-root", str(root.parent), "--out", str(tmp_path / "ev")]) == 0
+    s = json.loads((tmp_path / "ev" / f.stem / "scores_bop22_coco_segm.json").read_text())
+    assert 0.0 <= s["AP"] <= 1.0 and s["average_time_per_image"] >= 0.01

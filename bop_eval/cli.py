@@ -150,6 +150,9 @@ def run(args: argparse.Namespace) -> int:
     for path in args.results:
         if not path.is_file():
             raise InputError("result file not found", file=path)
+        if path.name.lower().endswith((".json", ".json.gz")):
+            raise InputError("a COCO result file (BOP22 2D detection/segmentation)", file=path,
+                             hint="evaluate it with --task bop22")
         dataset, split, split_type = args.dataset, args.split, args.split_type
         if dataset is None or split is None:
             try:

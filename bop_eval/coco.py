@@ -205,8 +205,15 @@ def track_problems(entries: list[dict], ann_type: str, path: str | Path | None =
     """What keeps the toolkit from scoring ``ann_type`` on a (checked) result list: it asserts the key in
     every entry (``check_coco_results_``)."""
     key = "bbox" if ann_type == "bbox" else "segmentation"
-    return [InputError(f"ann_type '{ann_type}' needs a '{key}' key in every entry (the toolkit refuses the file)",
-                       file=path, field=f"[{i}].{key}") for i, r in enumerate(entries) if key not in r]
+    out = []
+    for i, r in enumerate(entries):
+        if key not in r:
+            out.append(InputError(f"ann_type '{ann_type}' needs a '{key}' key in every entry (the toolkit refuses "
+                                  "the file)", file=path, field=f"[{i}].{key}"))
+        elif ann_type == "segm" and not r[key]:
+            out.append(InputError("Incorrect RLE format! (an empty segmentation in a file with masks; the toolkit "
+                                  "refuses the file)", file=path, field=f"[{i}].{key}"))
+    return out
 
 
 def average_time_per_image(entries: list[dict]) -> float:
@@ -382,6 +389,11 @@ def load_coco_gt(datasets_root: str | Path, dataset: str, split: str = "test", s
         d["annotations"] = [a for a in d["annotations"] if a["image_id"] in ims]
         for img in d["images"]:
             sizes[(scene_id, int(img["id"]))] = (int(img["height"]), int(img["width"]))
+        for a in d["annotations"]:
+            # A GT mask's own size wins over the nominal one (per-stream image sizes, e.g. HOT3D).
+            seg = a["segmentation"]
+            if isinstance(seg, dict) and isinstance(seg.get("size"), list) and len(seg["size"]) == 2:
+                sizes[(scene_id, int(a["image_id"]))] = (int(seg["size"][0]), int(seg["size"][1]))
         scenes[scene_id] = d
     return CocoGt(scenes=scenes, target_images={s: list(v) for s, v in target_images.items()},
                   image_sizes=sizes, sources=sources)

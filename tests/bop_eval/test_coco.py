@@ -235,3 +235,15 @@ def test_cli_writes_the_toolkit_files(cds, results, tmp_path, capsys):
     assert meta["counts"]["gt_ignored"] > 0 and meta["dataset"] == "synthcoco"
     assert "AP50" in capsys.readouterr().out
     assert main(["check-results", str(f), "--datasets-root", str(cds[0])]) == 0
+
+
+def test_empty_segmentation_in_a_mask_file_and_json_to_bop19(cds, results, tmp_path, capsys):
+    from nerfpose.cli import main
+
+    ents = [dict(e) for e in results["gt"]]
+    ents[5]["segmentation"] = {}
+    f = _write(tmp_path / "m_synthcoco-test.json", ents)
+    assert main(["eval", "--task", "bop22", str(f), "--datasets-root", str(cds[0])]) == 2
+    assert "[5].segmentation" in capsys.readouterr().err
+    assert main(["eval", str(f), "--datasets-root", str(cds[0])]) == 2
+    assert "--task bop22" in capsys.readouterr().err

@@ -30,7 +30,9 @@ What is followed, from the toolkit's code (thodan/bop_toolkit ``scripts/eval_bop
 Decisions beyond the toolkit (bad input is refused, exit 2, naming the entry ``[i].key``): a NaN or
 infinite score or time, a bool where an id is expected, a box that is not 4 finite numbers with
 ``w, h >= 0``, an RLE whose counts do not cover its ``size`` or whose ``size`` is not the image's, and
-(segm) a result without a box when the first has one (the toolkit fails there with a KeyError).
+(segm) a result without a box when the first has one (the toolkit fails there with a KeyError), and
+(segm) an uncompressed RLE with a ``bbox`` key when the first result has no box (the toolkit's
+``maskUtils.area`` fails on it with a TypeError).
 """
 
 from __future__ import annotations
@@ -507,6 +509,13 @@ def coco_scores(gt_dict: dict, results: list[dict], ann_type: str) -> dict[str, 
                 raise InputError("segm track: this result has no box while the first has one; the toolkit's "
                                  "loadRes fails here (KeyError 'bbox')", field=f"result {i} (scene "
                                  f"{r['scene_id']}).bbox")
+    if ann_type == "segm" and not results[0].get("bbox"):
+        for i, r in enumerate(results):
+            if "bbox" in r and isinstance(r["segmentation"].get("counts"), list):
+                raise InputError("segm track: the first result has no box, so the toolkit's loadRes takes the "
+                                 "mask areas from the RLEs and fails on this uncompressed one (TypeError: Expected "
+                                 "bytes); give compressed RLE strings or boxes", field=f"result {i} (scene "
+                                 f"{r['scene_id']}, image {r['image_id']}).segmentation")
     from pycocotools import mask as mask_utils
 
     gt_dict = {k: ([dict(a) for a in v] if k == "annotations" else v) for k, v in gt_dict.items()}

@@ -13,6 +13,7 @@ from coco_toolkit_values import TOOLKIT_SCORES
 
 from nerfpose.bop_eval import coco
 from nerfpose.bop_eval.synthetic_coco import RESULT_KINDS, make_coco_results, make_synthetic_coco_bop
+from nerfpose.errors import InputError
 
 TRACKS = [("bbox", "amodal", "scores_bop22_coco_bbox.json"), ("segm", "amodal", "scores_bop22_coco_segm.json"),
           ("bbox", "modal", "scores_bop22_coco_bbox_modal.json")]
@@ -102,7 +103,7 @@ def _variants(results):
     for e in r:
         e.pop("time")
     out["no_time"] = r
-    r = [dict(e, scene_id=77) for e in results["gt"]]
+    r = [dict(e, scene_id=70 + e["scene_id"]) for e in results["gt"]]
     out["no_target_scene"] = r
     return out
 
@@ -112,10 +113,11 @@ def test_production_equals_reference_on_variants(cds, results, name):
     """Order within an image, shuffled files, no times, nothing in the targets (every key -1)."""
     pytest.importorskip("pycocotools")
     ents = _variants(results)[name]
-    for at, bt, _ in TRACKS:
+    for at, bt, fname in TRACKS:
         gt = coco.load_coco_gt(cds[0], "synthcoco", bbox_type=bt)
         got = coco.evaluate_bop22(ents, gt, (at,))[at]
         _close(got, ref.evaluate(cds[1], ents, at, bt))
+        _close(got, TOOLKIT_SCORES[(name, fname)])
         if name == "no_target_scene":
             assert all(got[k] == -1.0 for k in KEYS)
         if name == "no_time":
@@ -136,8 +138,19 @@ def test_empty_boxes_leave_the_bbox_track(cds, results):
     pytest.importorskip("pycocotools")
     ents = [dict(e, bbox=[] if i % 3 == 0 else e["bbox"]) for i, e in enumerate(results["erode"])]
     gt = coco.load_coco_gt(cds[0], "synthcoco")
-    for at in ("bbox", "segm"):
-        _close(coco.evaluate_bop22(ents, gt, (at,))[at], ref.evaluate(cds[1], ents, at))
+    _close(coco.evaluate_bop22(ents, gt, ("bbox",))["bbox"], ref.evaluate(cds[1], ents, "bbox"))
+    # segm with a box-less first result: the toolkit's loadRes fails on uncompressed RLE (refused, naming
+    # the entry); with compressed RLE it takes the areas from the masks.
+    with pytest.raises(InputError, match="uncompressed"):
+        coco.evaluate_bop22(ents, gt, ("segm",))
+    for e in ents:
+        e["segmentation"] = {"counts": coco.rle_to_string(coco.rle_counts(e["segmentation"])),
+                             "size": e["segmentation"]["size"]}
+    got = coco.evaluate_bop22(ents, gt, ("segm",))["segm"]
+    _close(got, ref.evaluate(cds[1], ents, "segm"))
+    _close(got, TOOLKIT_SCORES[("empty_boxes_compressed", "scores_bop22_coco_segm.json")])
+    _close(coco.evaluate_bop22(ents, gt, ("bbox",))["bbox"],
+           TOOLKIT_SCORES[("empty_boxes_compressed", "scores_bop22_coco_bbox.json")])
 
 
 def test_gt_file_is_read_when_present(cds, results, tmp_path):

@@ -334,7 +334,7 @@ def load_coco_gt(datasets_root: str | Path, dataset: str, split: str = "test", s
     computed from the masks (:func:`scene_gt_coco`). Images are filtered to the targets, as the toolkit."""
     from nerfpose.datasets.bop_io import load_scene_gt, load_scene_gt_info, load_test_targets
     from nerfpose.datasets.registry import get_dataset_info
-    from nerfpose.datasets.streams import scene_stream, stream_file
+    from nerfpose.datasets.streams import scene_stream, stream_file, stream_image_size
 
     root = Path(datasets_root) / ("hb" if dataset == "hbs" else dataset)
     if not root.is_dir():
@@ -378,14 +378,15 @@ def load_coco_gt(datasets_root: str | Path, dataset: str, split: str = "test", s
                     if im not in dd:
                         raise InputError(f"target image {im} (scene {scene_id}) is missing",
                                          file=stream_file(sdir, name, st), field=str(im))
-            if info.width is None or info.height is None:
-                raise InputError("image size unknown: the dataset is not in the registry and has no camera.json",
-                                 file=root / info.camera_file)
+            im_size = stream_image_size(root, info.width, info.height, st)
+            if im_size is None:
+                raise InputError("image size unknown: the dataset is not in the registry and has no camera.json"
+                                 + (f" nor camera_{st}.json" if st else ""), file=root / info.camera_file)
             im_ids = [im for im in gt if im in ims]
             d = scene_gt_coco(
                 gt, gti, lambda im, g, s=suffix, sd=sdir: sd / f"mask{s}" / f"{im:06d}_{g:06d}.png",
                 lambda im, g, s=suffix, sd=sdir: sd / f"mask_visib{s}" / f"{im:06d}_{g:06d}.png",
-                im_ids, obj_ids, (info.width, info.height), bbox_type)
+                im_ids, obj_ids, im_size, bbox_type)
             sources[scene_id] = "computed from masks"
         d["images"] = [img for img in d["images"] if img["id"] in ims]
         d["annotations"] = [a for a in d["annotations"] if a["image_id"] in ims]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +19,7 @@ from nerfpose.datasets.bop_io import (
     load_test_targets,
 )
 from nerfpose.datasets.registry import DatasetInfo, get_dataset_info
-from nerfpose.datasets.streams import scene_stream, stream_dir, stream_file
+from nerfpose.datasets.streams import scene_stream, stream_dir, stream_file, stream_image_size
 from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -122,9 +122,6 @@ def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test",
         raise InputError(f"dataset folder not found (datasets root {datasets_root}, dataset '{dataset}')",
                          file=root, field="dataset")
     info = get_dataset_info(dataset, root)
-    if info.width is None or info.height is None:
-        raise InputError("image size unknown: the dataset is not in the registry and has no camera.json",
-                         file=root / info.camera_file)
     split_dir = root / info.split_dir_name(split, split_type)
     if not split_dir.is_dir():
         raise InputError("split folder not found", file=split_dir, field="split")
@@ -174,6 +171,16 @@ def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test",
                 g_R.append(g.R)
                 g_t.append(g.t)
                 g_vis.append(gi.visib_fract)
+    if info.width is None or info.height is None:
+        # Per-stream datasets: the size of the streams' camera_{stream}.json, one size for all scenes.
+        sizes = {st: stream_image_size(root, None, None, st) for st in set(streams.values())}
+        if None in sizes.values() or len(set(sizes.values())) != 1:
+            known = {k: v for k, v in sizes.items() if v is not None}
+            raise InputError("image size unknown: the dataset is not in the registry and has no camera.json"
+                             + (f" (streams with different sizes: {known}; evaluate them apart with --stream)"
+                                if len(set(known.values())) > 1 else ""), file=root / info.camera_file)
+        w, h = next(iter(sizes.values()))
+        info = replace(info, width=w, height=h)
     index = {(s, i): k for k, (s, i) in enumerate(zip(im_scene, im_id))}
     quota = {(index[(s, i)], o): n for (s, i, o), n in quota_si.items()}
     return EvalData(

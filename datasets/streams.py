@@ -84,3 +84,19 @@ def scene_stream(dataset: str, scene_dir: str | Path, scene_id: int, stream: str
         return have[0]
     raise InputError(f"scene {scene_id} has several streams ({', '.join(have)}) and none is chosen",
                      file=d, field="stream", hint="give --stream NAME")
+
+
+def stream_image_size(root: str | Path, width: int | None, height: int | None, stream: str | None
+                      ) -> tuple[int, int] | None:
+    """(W, H) px of a stream: the dataset's size when known (registry / ``camera.json``), else the
+    stream's ``camera_{stream}.json`` (BOP-Industrial's per-sensor camera files); None if neither."""
+    if width is not None and height is not None:
+        return int(width), int(height)
+    if stream:
+        p = Path(root) / f"camera_{stream}.json"
+        if p.is_file():
+            from nerfpose.datasets.bop_io import load_dataset_camera
+
+            c = load_dataset_camera(p)
+            return int(c.width), int(c.height)
+    return None

@@ -183,3 +183,20 @@ def test_check_results_reads_the_stream(multi, tmp_path, capsys):
     assert main(["check-results", str(f), "--datasets-root", str(root), "--stream", "cam1"]) == 0
     assert main(["check-results", str(f), "--datasets-root", str(root)]) == 2
     assert "several streams" in capsys.readouterr().err
+
+
+def test_image_size_from_the_streams_camera_file(synth, multi, tmp_path):
+    """No camera.json (BOP-Industrial ships camera_{sensor}.json): the stream's camera file gives the size."""
+    root, a, b, m = multi
+    d = tmp_path / "ds" / "multi"
+    shutil.copytree(m, d)
+    cam = json.loads((d / "camera.json").read_text())
+    (d / "camera.json").unlink()
+    (d / "camera_cam1.json").write_text(json.dumps(cam))
+    res = make_estimates(a, per_gt=1, seed=3)
+    data = load_eval_data(tmp_path / "ds", "multi", "test", stream="cam1")
+    assert (data.width, data.height) == (80, 60)
+    got = evaluate(res, tmp_path / "ds", "multi", "test", ("vsd", "mspd"), data=data)
+    assert _scores(got) == _scores(evaluate(res, a.parent, a.name, "test", ("vsd", "mspd")))
+    with pytest.raises(Exception, match="image size unknown"):
+        load_eval_data(tmp_path / "ds", "multi", "test", targets=d / "targets_cam2.json", stream="cam2")

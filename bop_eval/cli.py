@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("results", nargs="+", type=Path, help="result CSV file(s) (BOP19 format)")
+    parser.add_argument("results", nargs="+", type=Path,
+                        help="result CSV file(s) (BOP19 format); with --task bop22 COCO .json/.json.gz file(s)")
     parser.add_argument("--datasets-root", type=Path, required=True,
                         help="folder holding the BOP dataset folders (e.g. DIR/lmo/)")
     parser.add_argument("--dataset", help="dataset name (default: from the file name)")

@@ -64,13 +64,14 @@ def coco_detections(masks: list, time_s: float, threshold: float) -> list[dict]:
             image shape) per detection. time_s: the image's time (s), as in the CSV.
         threshold: mask probability threshold.
 
-    Score: the CSV row's score (pose score x detection score) when a pose was found, else 0 (the
-    mask is still a detection; it ranks last).
+    Score: the CSV row's score (pose score x detection score) when a (finite) pose was found, else 0
+    (the mask is still a detection; it ranks last).
     """
     out = []
     for sid, im_id, det, mp, A, res, shape in masks:
         m = mask_in_image(mp, A, shape[1], shape[0], threshold)
-        score = float(res.score * det.score) if res is not None else 0.0
+        posed = res is not None and bool(np.all(np.isfinite(res.R)) and np.all(np.isfinite(res.t)))
+        score = float(res.score * det.score) if posed else 0.0
         e = coco_entry(sid, im_id, det.obj_id, score, m, time_s)
         if e is not None:
             out.append(e)

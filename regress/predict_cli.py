@@ -3,7 +3,8 @@
 Writes OUT/{method}_{dataset}-{split}.csv (scene_id,im_id,obj_id,score,R,t,time; time = the whole
 per-image time: detection + regression + solver). Detections: the dataset's boxes (gt, default), a
 BOP default-detections JSON file, or masks:DIR (boxes of the masks in each scene's DIR). --preview
-writes pose-contour overlays to OUT/preview/.
+writes pose-contour overlays to OUT/preview/. --coco also writes OUT/{method}_{dataset}-{split}.json, the
+COCO detections of the regressed masks (BOP22 format, regress/coco_out.py).
 """
 
 from __future__ import annotations

@@ -102,10 +102,13 @@ def dataset_fingerprint(data, with_depth: bool) -> str:
     _file_digest(h, Path(data.models_dir) / "models_info.json", root)
     for o in sorted(int(k) for k in data.models_info):
         _file_digest(h, Path(data.models_dir) / f"obj_{o:06d}.ply", root)
+    from nerfpose.datasets.streams import stream_file
+
     for s in sorted(set(int(x) for x in data.im_scene)):
         sdir = Path(data.split_dir) / f"{s:06d}"
-        for name in ("scene_gt.json", "scene_gt_info.json", "scene_camera.json"):
-            _file_digest(h, sdir / name, root)
+        st = getattr(data, "scene_streams", {}).get(s)  # per-stream layout: the files of the stream read
+        for name in ("scene_gt", "scene_gt_info", "scene_camera"):
+            _file_digest(h, stream_file(sdir, name, st), root)
     if with_depth:
         for k in range(len(data.im_id)):
             _file_digest(h, data.depth_path(k), root, content=False)
@@ -155,6 +158,7 @@ def evaluate_many(
     workers: int = 1,
     align: str | Path | None = None,
     on_evaluate: Callable[[Path], None] | None = None,
+    stream: str | None = None,
 ) -> list[Entry]:
     """Evaluate result CSVs, reusing cached evaluations.
 
@@ -168,6 +172,7 @@ def evaluate_many(
         errors, tasks: as :func:`nerfpose.bop_eval.evaluate`.
         align: an ``align.json`` applied to every estimate first (:mod:`nerfpose.bop_eval.align`).
         on_evaluate: called with the path before each (uncached) evaluation.
+        stream: per-stream datasets: the stream to read (:func:`nerfpose.datasets.streams.scene_stream`).
     """
     from nerfpose.atomic import write_json
     from nerfpose.bop_eval.data import load_eval_data
@@ -210,7 +215,7 @@ def evaluate_many(
         raise_first(check_results(res))
         dkey = (ds, sp, st, None if targets is None else str(targets))
         if dkey not in data_cache:
-            data_cache[dkey] = load_eval_data(datasets_root, ds, sp, st, targets)
+            data_cache[dkey] = load_eval_data(datasets_root, ds, sp, st, targets, stream=stream)
             fp_cache[dkey] = dataset_fingerprint(data_cache[dkey], with_depth="vsd" in errors)
         key = cache_key(hashlib.sha256(raw).hexdigest(), fp_cache[dkey], ds, sp, st, errors, tasks, align_sha)
         todo.append((p, res, ds, sp, st, dkey, key))

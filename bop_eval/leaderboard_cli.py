@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-cache", action="store_true", help="evaluate everything again (the cache is rewritten)")
     parser.add_argument("--title", default="nerfpose leaderboard", help="page title")
     parser.add_argument("--bbox-type", default="amodal", choices=["amodal", "modal"], help="BOP22 bbox GT type")
+    parser.add_argument("--stream", help="per-stream datasets (scene_gt_{stream}.json...): the stream to evaluate")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     args.results = [p for p in args.results if not is_coco_file(p)]
     coco_entries = lbc.evaluate_coco_many(
         coco_files, args.datasets_root, None if args.no_cache else cache, dataset=args.dataset, split=args.split,
-        split_type=args.split_type, targets=args.targets, bbox_type=args.bbox_type) if coco_files else []
+        split_type=args.split_type, targets=args.targets, bbox_type=args.bbox_type,
+        stream=args.stream) if coco_files else []
     coco_groups = lbc.coco_groups(coco_entries)
     bar = tqdm(total=len(args.results), desc="evaluating", unit="file", leave=False)
     evaluated = []
@@ -67,12 +69,14 @@ def run(args: argparse.Namespace) -> int:
         if args.no_cache:
             entries = lb.evaluate_many(args.results, args.datasets_root, None, names, tasks, dataset=args.dataset,
                                        split=args.split, split_type=args.split_type, targets=args.targets,
-                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate)
+                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate,
+                                       stream=args.stream)
             _rewrite_cache(entries, cache)
         else:
             entries = lb.evaluate_many(args.results, args.datasets_root, cache, names, tasks, dataset=args.dataset,
                                        split=args.split, split_type=args.split_type, targets=args.targets,
-                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate)
+                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate,
+                                       stream=args.stream)
     finally:
         bar.close()
     groups = lb.group_entries(entries)

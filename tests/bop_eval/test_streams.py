@@ -200,3 +200,21 @@ def test_image_size_from_the_streams_camera_file(synth, multi, tmp_path):
     assert _scores(got) == _scores(evaluate(res, a.parent, a.name, "test", ("vsd", "mspd")))
     with pytest.raises(Exception, match="image size unknown"):
         load_eval_data(tmp_path / "ds", "multi", "test", targets=d / "targets_cam2.json", stream="cam2")
+
+
+def test_leaderboard_per_stream(synth, multi, tmp_path, capsys):
+    """The leaderboard reads the chosen stream and its cache keys the stream's files."""
+    from nerfpose.bop_eval import leaderboard as lb
+
+    root, a, b, m = multi
+    f = tmp_path / "m_multi-test.csv"
+    save_results_csv(f, make_estimates(a, per_gt=1, seed=2))
+    e1 = lb.evaluate_many([f], root, tmp_path / "cache", ("mssd", "mspd"), ("bop19",), stream="cam1")[0]
+    e2 = lb.evaluate_many([f], root, tmp_path / "cache", ("mssd", "mspd"), ("bop19",), stream="cam2",
+                          targets=m / "targets_cam2.json")[0]
+    ref = evaluate(make_estimates(a, per_gt=1, seed=2), a.parent, a.name, "test", ("mssd", "mspd"))
+    assert e1.out["bop19"]["bop19_average_recall_mssd"] == ref["bop19"]["bop19_average_recall_mssd"]
+    assert e1.key != e2.key and not e2.cached
+    d1 = load_eval_data(root, "multi", "test", stream="cam1")
+    d2 = load_eval_data(root, "multi", "test", stream="cam2", targets=m / "targets_cam2.json")
+    assert lb.dataset_fingerprint(d1, False) != lb.dataset_fingerprint(d2, False)

@@ -260,3 +260,19 @@ def test_empty_segmentation_in_a_mask_file_and_json_to_bop19(cds, results, tmp_p
     assert "[5].segmentation" in capsys.readouterr().err
     assert main(["eval", str(f), "--datasets-root", str(cds[0])]) == 2
     assert "--task bop22" in capsys.readouterr().err
+
+
+def test_gzipped_file(cds, results, tmp_path):
+    """``.json.gz`` (the toolkit reads it too): the same scores; NAME is the file name up to its first dot."""
+    pytest.importorskip("pycocotools")
+    import gzip
+
+    from nerfpose.cli import main
+
+    f = tmp_path / "mmissing_synthcoco-test.json.gz"
+    f.write_bytes(gzip.compress(json.dumps(results["missing"]).encode()))
+    out = tmp_path / "out"
+    assert main(["eval", "--task", "bop22", str(f), "--datasets-root", str(cds[0]), "--out", str(out)]) == 0
+    s = json.loads((out / "mmissing_synthcoco-test" / "scores_bop22_coco_bbox.json").read_text())
+    _close(s, TOOLKIT_SCORES[("missing", "scores_bop22_coco_bbox.json")])
+    assert main(["check-results", str(f), "--datasets-root", str(cds[0])]) == 0

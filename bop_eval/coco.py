@@ -370,9 +370,13 @@ def load_coco_gt(datasets_root: str | Path, dataset: str, split: str = "test", s
             d = _checked_gt(read_coco_json(gt_path), gt_path)
             sources[scene_id] = str(gt_path)
         else:
+            suffix = f"_{st}" if st else ""
+            if not (sdir / f"mask_visib{suffix}").is_dir():
+                raise InputError(f"no {gt_path.name} and no mask_visib{suffix}/ to compute it from", file=gt_path,
+                                 hint="the BOP22 tracks need the COCO GT (bop_toolkit scripts/calc_gt_coco.py) "
+                                      "or the instance masks")
             gt = load_scene_gt(stream_file(sdir, "scene_gt", st))
             gti = load_scene_gt_info(stream_file(sdir, "scene_gt_info", st))
-            suffix = f"_{st}" if st else ""
             for im in ims:
                 for name, dd in (("scene_gt", gt), ("scene_gt_info", gti)):
                     if im not in dd:

@@ -276,3 +276,14 @@ def test_gzipped_file(cds, results, tmp_path):
     s = json.loads((out / "mmissing_synthcoco-test" / "scores_bop22_coco_bbox.json").read_text())
     _close(s, TOOLKIT_SCORES[("missing", "scores_bop22_coco_bbox.json")])
     assert main(["check-results", str(f), "--datasets-root", str(cds[0])]) == 0
+
+
+def test_dataset_without_coco_gt_or_masks(synth, tmp_path, capsys):
+    """The pose-only synthetic dataset has neither scene_gt_coco.json nor mask_visib/: exit 2 saying so."""
+    from nerfpose.cli import main
+
+    f = _write(tmp_path / "m_synthbop-test.json", [{"scene_id": 1, "image_id": 0, "category_id": 1, "score": 0.5,
+                                                    "bbox": [1, 2, 3, 4], "time": 0.1}])
+    assert main(["eval", "--task", "bop22", str(f), "--datasets-root", str(synth[0])]) == 2
+    err = capsys.readouterr().err
+    assert "scene_gt_coco.json" in err and "mask_visib/" in err

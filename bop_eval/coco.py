@@ -30,7 +30,8 @@ What is followed, from the toolkit's code (thodan/bop_toolkit ``scripts/eval_bop
 Decisions beyond the toolkit (bad input is refused, exit 2, naming the entry ``[i].key``): a NaN or
 infinite score or time, a bool where an id is expected, a box that is not 4 finite numbers with
 ``w, h >= 0``, an RLE whose counts do not cover its ``size`` or whose ``size`` is not the image's, and
-(segm) a result without a box when the first has one (the toolkit fails there with a KeyError), and
+(segm) a result without a box when the first has one (the toolkit fails there: a KeyError, or for an
+empty box an IndexError that it reports as -1 for every score), and
 (segm) an uncompressed RLE with a ``bbox`` key when the first result has no box (the toolkit's
 ``maskUtils.area`` fails on it with a TypeError).
 """
@@ -512,8 +513,9 @@ def coco_scores(gt_dict: dict, results: list[dict], ann_type: str) -> dict[str, 
         for i, r in enumerate(results):
             if not r.get("bbox"):
                 raise InputError("segm track: this result has no box while the first has one; the toolkit's "
-                                 "loadRes fails here (KeyError 'bbox')", field=f"result {i} (scene "
-                                 f"{r['scene_id']}).bbox")
+                                 "loadRes fails here (no 'bbox': KeyError; an empty one: IndexError, and it "
+                                 "reports -1 for every score); give every mask a box, or none",
+                                 field=f"result {i} (scene {r['scene_id']}, image {r['image_id']}).bbox")
     if ann_type == "segm" and not results[0].get("bbox"):
         for i, r in enumerate(results):
             if "bbox" in r and isinstance(r["segmentation"].get("counts"), list):

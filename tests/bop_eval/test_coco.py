@@ -287,3 +287,18 @@ def test_dataset_without_coco_gt_or_masks(synth, tmp_path, capsys):
     assert main(["eval", "--task", "bop22", str(f), "--datasets-root", str(synth[0])]) == 2
     err = capsys.readouterr().err
     assert "scene_gt_coco.json" in err and "mask_visib/" in err
+
+
+def test_segm_mixed_boxes_refused(cds, results):
+    """segm: a later result without a box when the first has one is refused (the toolkit crashes or
+    reports -1 everywhere there)."""
+    pytest.importorskip("pycocotools")
+    gt = coco.load_coco_gt(cds[0], "synthcoco")
+    for bad in ([], None):
+        ents = [dict(e) for e in results["gt"]]
+        if bad is None:
+            ents[4].pop("bbox")
+        else:
+            ents[4]["bbox"] = bad
+        with pytest.raises(InputError, match="no box while the first has one"):
+            coco.evaluate_bop22(ents, gt, ("segm",))

@@ -37,13 +37,15 @@ def machine() -> str:
 
 
 def commit() -> str:
-    """Short hash of HEAD of the repository the script lives in (``+dirty`` if the tree has changes)."""
+    """Short hash of HEAD of the repository the script lives in (``+dirty`` if tracked files other than
+    RESULTS.md have changes)."""
     repo = RESULTS.parents[1]
     try:
         h = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True,
                            text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True).stdout.strip()
+        # RESULTS.md itself does not count: an earlier run's section there is not a change of the code.
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":!benchmarks/RESULTS.md"], capture_output=True, text=True, check=True).stdout.strip()
         return h + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"

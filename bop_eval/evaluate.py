@@ -278,7 +278,7 @@ def evaluate(
         tasks: ``bop19`` (localisation recalls) and/or ``bop24`` (detection mAP over mssd/mspd).
         workers: processes for the error computation (split by image); 1 = in this process.
         data: already loaded dataset side (:func:`load_eval_data`), to evaluate many files fast.
-        progress: called with the number of pairs done (for progress bars).
+        progress: called with the number of (pair, error) computations done (for progress bars).
 
     Returns:
         A JSON-ready dict: ``bop19`` (the official ``scores_bop19.json`` keys, per error ``recalls``
@@ -326,15 +326,9 @@ def evaluate(
         needed = {n: in24 for n in names24}
 
     timing: dict = {}
-    raw: dict[str, np.ndarray] = {}
-    for n, mask in needed.items():
-        t0 = _time.perf_counter()
-        idx = np.flatnonzero(mask)
-        full = np.full((len(pair_row), 10), np.nan) if n == "vsd" else (
-            np.full((len(pair_row), 2), np.nan) if n == "rete" else np.full(len(pair_row), np.nan))
-        full[idx] = _compute_maybe_parallel(n, pair_row[idx], pair_gt[idx], results, data, workers, timing, progress)
-        raw[n] = full
-        timing[f"{n}_s"] = _time.perf_counter() - t0
+    t0 = _time.perf_counter()
+    raw = _all_errors(needed, pair_row, pair_gt, results, data, workers, timing, progress)
+    timing["errors_wall_s"] = _time.perf_counter() - t0
 
     out: dict = {"dataset": data.info.name, "split": split, "split_type": split_type,
                  "targets_file": str(data.targets_path), "errors": list(names), "tasks": list(tasks),
@@ -479,52 +473,113 @@ def _score_detection(name, raw, pair_row, pair_gt, res, row_img, data: EvalData,
 
 
 # --------------------------------------------------------------------------------------------------
+# The unit of work: errors of the pairs of a chunk of images (in this process, a worker or a task)
+
+
+def _empty_raw(name: str, n: int) -> np.ndarray:
+    return np.full((n, 10), np.nan) if name == "vsd" else (np.full((n, 2), np.nan) if name == "rete"
+                                                             else np.full(n, np.nan))
+
+
+def image_chunk_errors(needed: dict[str, np.ndarray], pair_row: np.ndarray, pair_gt: np.ndarray, res: Results,
+                       data: EvalData, timing: dict | None = None,
+                       progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """Raw errors of the (estimate, GT) pairs of a chunk of target images: THE unit of error work.
+
+    Pure: reads only its arguments (models, and for VSD the chunk's test depth images, are loaded
+    through ``data``) and returns new arrays, so the same call runs in this process, in a
+    ``--workers`` process (split by :func:`split_pairs_by_image`) or in a scale-out task. The result of
+    a run is the same however its pairs are split into chunks, to the bit: every error of a pair
+    depends on that pair only.
+
+    Args:
+        needed: error name -> (P,) bool, the pairs whose error is wanted (others stay NaN).
+        pair_row: (P,) result row of each pair. pair_gt: (P,) GT index (``data.gt_*``) of each pair.
+            For VSD, keep every pair of an image in one chunk (its depth map and GT renders are
+            loaded/rendered once per chunk).
+        res: the results; data: the dataset side (:func:`load_eval_data`).
+        timing: if given, gets ``{name}_s`` (seconds) per error and, for VSD, ``vsd_s_per_pair``
+            and ``vsd_renders``.
+        progress: called with the number of (pair, error) computations done.
+
+    Returns:
+        name -> raw errors over the P pairs: vsd (P, 10) unitless, mssd/add/adi/ad (P,) mm, mspd (P,)
+        px, rete (P, 2) [deg, mm]; NaN where not needed.
+    """
+    out: dict[str, np.ndarray] = {}
+    for name, mask in needed.items():
+        t0 = _time.perf_counter()
+        idx = np.flatnonzero(mask)
+        full = _empty_raw(name, len(pair_row))
+        full[idx] = compute_errors(name, pair_row[idx], pair_gt[idx], res, data, timing, progress)
+        out[name] = full
+        if timing is not None:
+            timing[f"{name}_s"] = timing.get(f"{name}_s", 0.0) + _time.perf_counter() - t0
+    return out
+
+
+def split_pairs_by_image(pair_gt: np.ndarray, data: EvalData, n_chunks: int) -> list[np.ndarray]:
+    """Pair indices (into ``pair_gt``) split into at most ``n_chunks`` chunks of whole target images,
+    each chunk in pair order, chunks of about equal pair counts (consecutive images)."""
+    if len(pair_gt) == 0:
+        return []
+    img = data.gt_image[pair_gt]
+    order = np.argsort(img, kind="stable")
+    uimg, starts = np.unique(img[order], return_index=True)
+    n_chunks = max(1, min(int(n_chunks), len(uimg)))
+    # Cut at image boundaries nearest to equal shares of the pairs.
+    cuts = np.searchsorted(starts, np.linspace(0, len(order), n_chunks + 1)[1:-1], side="left")
+    bounds = np.unique(np.r_[0, starts[np.clip(cuts, 0, len(starts) - 1)], len(order)])
+    return [np.sort(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def _all_errors(needed: dict[str, np.ndarray], pair_row, pair_gt, res: Results, data: EvalData, workers: int,
+                timing: dict, progress) -> dict[str, np.ndarray]:
+    """:func:`image_chunk_errors` over all pairs, in this process or split by image over ``workers``."""
+    if workers <= 1 or len(pair_row) < 2:
+        return image_chunk_errors(needed, pair_row, pair_gt, res, data, timing, progress)
+    return _errors_in_pool(needed, pair_row, pair_gt, res, data, workers, timing, progress)
+
+
+# --------------------------------------------------------------------------------------------------
 # Parallel error computation (processes, split by image)
 
 _CTX: dict = {}
 
 
-def _worker(args):
-    name, pr, pg = args
+def _worker(sel):
     timing: dict = {}
-    out = compute_errors(name, pr, pg, _CTX["res"], _CTX["data"], timing)
-    return out, timing.get("vsd_s_per_pair", [])
+    needed = {n: m[sel] for n, m in _CTX["needed"].items()}
+    out = image_chunk_errors(needed, _CTX["pair_row"][sel], _CTX["pair_gt"][sel], _CTX["res"], _CTX["data"], timing)
+    return out, timing
 
 
-def _compute_maybe_parallel(name, pair_row, pair_gt, res, data: EvalData, workers: int, timing: dict, progress):
-    if workers <= 1 or len(pair_row) < 2:
-        return compute_errors(name, pair_row, pair_gt, res, data, timing, progress)
+def _errors_in_pool(needed, pair_row, pair_gt, res, data: EvalData, workers: int, timing: dict, progress):
     import multiprocessing as mp
 
-    if name == "vsd":
+    if "vsd" in needed:
         check_depth_available(data)
     for o in np.unique(res.obj_id[pair_row]):  # load models once, before forking
         m = data.model(int(o))
-        if name == "mssd":
+        if "mssd" in needed:
             _ = m.hull_pts
-    img = data.gt_image[pair_gt]
-    uimg = np.unique(img)
-    chunks = [c for c in np.array_split(uimg, min(len(uimg), workers * 4)) if len(c)]
-    jobs, idxs = [], []
-    for c in chunks:
-        sel = np.flatnonzero(np.isin(img, c))
-        jobs.append((name, pair_row[sel], pair_gt[sel]))
-        idxs.append(sel)
-    _CTX.update(res=res, data=data)
+    chunks = split_pairs_by_image(pair_gt, data, workers * 4)
+    _CTX.update(needed=needed, pair_row=pair_row, pair_gt=pair_gt, res=res, data=data)
     try:
         ctx = mp.get_context("fork")
         with ctx.Pool(workers) as pool:
-            parts = pool.map(_worker, jobs)
+            parts = pool.map(_worker, chunks)
     finally:
         _CTX.clear()
-    first = parts[0][0]
-    out = np.empty((len(pair_row),) + first.shape[1:])
+    out = {n: _empty_raw(n, len(pair_row)) for n in needed}
     durations = []
-    for sel, (vals, dur) in zip(idxs, parts):
-        out[sel] = vals
-        durations.extend(dur)
+    for sel, (vals, tim) in zip(chunks, parts):
+        for n in needed:
+            out[n][sel] = vals[n]
+            timing[f"{n}_s"] = timing.get(f"{n}_s", 0.0) + tim.get(f"{n}_s", 0.0)
+        durations.extend(tim.get("vsd_s_per_pair", []))
         if progress:
-            progress(len(sel))
-    if name == "vsd":
+            progress(int(sum(np.count_nonzero(m[sel]) for m in needed.values())))
+    if "vsd" in needed:
         timing["vsd_s_per_pair"] = durations
     return out

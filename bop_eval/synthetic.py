@@ -47,6 +47,51 @@ def _meshes():
     return {1: asym, 2: cyl, 3: flip}
 
 
+def _cylinder_rings(radius: float, height: float, sections: int, rings: int):
+    """A closed cylinder about z with ``rings`` rings of ``sections`` vertices and two cap centres."""
+    import trimesh
+
+    ang = np.arange(sections) * (2.0 * math.pi / sections)
+    zs = np.linspace(-height / 2, height / 2, rings)
+    ring = np.stack([radius * np.cos(ang), radius * np.sin(ang)], axis=1)
+    v = np.concatenate([np.c_[ring, np.full(sections, z)] for z in zs] + [[[0, 0, zs[0]], [0, 0, zs[-1]]]])
+    f = []
+    for r in range(rings - 1):
+        a = r * sections + np.arange(sections)
+        b = r * sections + (np.arange(sections) + 1) % sections
+        f += [np.c_[a, b, b + sections], np.c_[a, b + sections, a + sections]]
+    lo, hi = len(v) - 2, len(v) - 1
+    a, b = np.arange(sections), (np.arange(sections) + 1) % sections
+    top = (rings - 1) * sections
+    f += [np.c_[np.full(sections, lo), b, a], np.c_[np.full(sections, hi), top + a, top + b]]
+    return trimesh.Trimesh(v, np.concatenate(f), process=False)
+
+
+def _bench_meshes():
+    """The official toolkit's timing case (BOP_TOOLKIT_TIMING.md): a box with 4 symmetries, a
+    cylinder with 630 (continuous about z, and a flip) of 1986 vertices, a blob with none."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(80.0, 50.0, 30.0))
+    for _ in range(3):
+        box = box.subdivide()
+    cyl = _cylinder_rings(30.0, 70.0, sections=124, rings=16)
+    blob = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    u = np.asarray(blob.vertices)
+    r = 35.0 * (1.0 + 0.18 * np.sin(3 * u[:, 0] + 1.0) * np.cos(2 * u[:, 1]) + 0.1 * np.sin(5 * u[:, 2] + 0.5))
+    blob = trimesh.Trimesh(u * r[:, None] * [1.0, 0.8, 0.7], blob.faces, process=False)
+    return {1: box, 2: cyl, 3: blob}
+
+
+def _bench_symmetries(oid: int):
+    flip = {a: make_T(axis_angle_to_R(np.eye(3)[a], math.pi), np.zeros(3)) for a in range(3)}
+    if oid == 1:
+        return np.stack([flip[0], flip[1], flip[2]]), []
+    if oid == 2:
+        return flip[0][None], [(np.array([0.0, 0.0, 1.0]), np.zeros(3))]
+    return np.zeros((0, 4, 4)), []
+
+
 def _write_ply(path: Path, v: np.ndarray, f: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y\n"
@@ -65,19 +110,24 @@ def _diameter(v: np.ndarray) -> float:
 
 def make_synthetic_bop(root: str | Path, name: str = "synthbop", width: int = 96, height: int = 72,
                        n_scenes: int = 2, n_images: int = 3, n_instances: int = 4, seed: int = 0,
-                       depth_hole: bool = True) -> Path:
+                       depth_hole: bool = True, objects: str = "small") -> Path:
     """Write a synthetic BOP dataset ``root/name`` and return its folder.
 
     Args:
         width, height: image size (px). The focal length scales with the width.
         n_scenes, n_images: scenes and images per scene. n_instances: GT instances per image (objects
             drawn with replacement, so an image can hold several instances of one object).
+        objects: ``small`` (an asymmetric box, a cylinder of 98 vertices with a continuous symmetry,
+            a box with one listed flip) or ``bench`` (the toolkit timing case's objects: a box with
+            4 symmetries, a 1986-vertex cylinder with 630, a 2562-vertex blob with none).
     """
     from nerfpose.render import MeshRenderer
 
     rng = np.random.default_rng(seed)
     root = Path(root) / name
-    meshes = _meshes()
+    if objects not in ("small", "bench"):
+        raise ValueError(f"objects must be 'small' or 'bench', not {objects!r}")
+    meshes = _meshes() if objects == "small" else _bench_meshes()
     infos: dict[int, ModelInfo] = {}
     renderers = {}
     for oid, m in meshes.items():
@@ -88,9 +138,11 @@ def make_synthetic_bop(root: str | Path, name: str = "synthbop", width: int = 96
         lo, hi = v.min(0), v.max(0)
         sd = np.zeros((0, 4, 4))
         sc = []
-        if oid == 2:
+        if objects == "bench":
+            sd, sc = _bench_symmetries(oid)
+        elif oid == 2:
             sc = [(np.array([0.0, 0.0, 1.0]), np.zeros(3))]
-        if oid == 3:
+        elif oid == 3:
             sd = make_T(axis_angle_to_R(np.array([0.0, 0.0, 1.0]), math.pi), np.zeros(3))[None]
         infos[oid] = ModelInfo(diameter=_diameter(v), min_xyz=lo, size_xyz=hi - lo, symmetries_discrete=sd,
                                symmetries_continuous=sc)

@@ -4,14 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from nerfpose.bop_eval.errors._common import as_poses, chunks
+from nerfpose.bop_eval.errors._common import as_poses, min_sym_max_pts, probe_points
 from nerfpose.errors import check_shape
+
+#: Inputs (mm, rotation entries) below this magnitude cannot overflow float64 in the squared distances.
+_SAFE_MAGNITUDE = 1e100
 
 
 def mssd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts: np.ndarray,
          sym_R: np.ndarray | None = None, sym_t: np.ndarray | None = None,
          diameter: float | None = None) -> np.ndarray:
     """MSSD of pose pairs: ``min_S max_p ||(R_e p + t_e) - (R_g R_s p + R_g t_s + t_g)||``.
+
+    Evaluated as ``sqrt(min_S max_p |A_s p + b_s|^2)`` with ``A_s = R_e - R_g R_s`` and ``b_s = t_e -
+    (R_g t_s + t_g)`` per (pair, symmetry), float64, each point's squared distance by element-wise
+    operations in a fixed order; the min over symmetries is pruned exactly
+    (:func:`nerfpose.bop_eval.errors._common.min_sym_max_pts`: symmetries whose lower bound from a few
+    extreme points cannot undercut the best full max are skipped), so the value equals the dense
+    evaluation of the same formula to the bit.
 
     Args:
         R_e, R_g: (..., 3, 3) estimated / GT rotations ``cam_from_obj``.
@@ -36,14 +46,33 @@ def mssd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts
     if diameter is not None:
         todo = np.linalg.norm(t_e - t_g, axis=-1) < diameter  # NaN -> False -> inf
     idx = np.flatnonzero(todo)
-    S, N = len(sym_R), len(pts)
-    ptsT = pts.T  # (3, N)
-    for sl in chunks(len(idx), S * N * 3):
-        k = idx[sl]
-        # A = R_e - R_g R_s, b = t_e - (R_g t_s + t_g):  e(p) = ||A p + b||.
-        A = R_e[k, None] - np.einsum("pij,sjk->psik", R_g[k], sym_R)          # (P, S, 3, 3)
-        b = t_e[k, None] - (np.einsum("pij,sj->psi", R_g[k], sym_t) + t_g[k, None])  # (P, S, 3)
-        d = A @ ptsT + b[..., None]                                            # (P, S, 3, N)
-        sq = np.einsum("psin,psin->psn", d, d)
-        out[k] = np.sqrt(sq.max(axis=-1).min(axis=-1))
+    if len(idx) == 0:
+        return out.reshape(lead)
+    # A = R_e - R_g R_s, b = t_e - (R_g t_s + t_g):  e(p) = ||A p + b||; (P, S, 3, 3), (P, S, 3).
+    A = R_e[idx, None] - np.einsum("pij,sjk->psik", R_g[idx], sym_R)
+    b = t_e[idx, None] - (np.einsum("pij,sj->psi", R_g[idx], sym_t) + t_g[idx, None])
+    S = len(sym_R)
+    X, Y, Z = (np.ascontiguousarray(pts[:, i]) for i in range(3))
+    A2 = A.reshape(-1, 3, 3)
+    b2 = b.reshape(-1, 3)
+
+    def sq_block(k, s, p):
+        r = k * S + s
+        x, y, z = X[p], Y[p], Z[p]
+        acc = None
+        for i in range(3):
+            d = A2[r, i, 0, None] * x
+            d += A2[r, i, 1, None] * y
+            d += A2[r, i, 2, None] * z
+            d += b2[r, i, None]
+            d *= d
+            acc = d if acc is None else (acc + d)
+        return acc
+
+    big = max(np.abs(pts).max(initial=0.0), 1.0)
+    safe = (np.isfinite(A).all(axis=(1, 2, 3)) & np.isfinite(b).all(axis=(1, 2))
+            & (np.abs(A).max(axis=(1, 2, 3)) < _SAFE_MAGNITUDE) & (np.abs(b).max(axis=(1, 2)) < _SAFE_MAGNITUDE)
+            & (big < _SAFE_MAGNITUDE))
+    sq = min_sym_max_pts(len(idx), S, len(pts), sq_block, probe_points(pts), safe)
+    out[idx] = np.sqrt(sq)
     return out.reshape(lead)

@@ -12,7 +12,11 @@ the mesh), which is what makes per-estimate VSD and mask scoring cheap.
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -53,6 +57,47 @@ class RenderOutput:
         out = np.full((self.height, self.width) + a.shape[2:], fill, dtype=a.dtype)
         out[self.y0:self.y1, self.x0:self.x1] = a
         return out
+
+
+def open3d_raycasting():
+    """open3d's compiled ``core`` and ``t.geometry`` modules, without ``import open3d``.
+
+    ``open3d/__init__`` imports ``open3d.visualization``, which pulls in plotly and dash (about as
+    long again as the library itself); ray casting needs only the compiled extension
+    ``open3d[.cpu].pybind``, so it is loaded alone, under its own name. A later ``import open3d``
+    (ICP in ``bop_eval.align``) finds it loaded and uses the same module. Falls back to ``import
+    open3d`` when open3d is already imported or the extension is not where it is looked for.
+
+    Returns:
+        ``(core, t_geometry)``: ``core.Tensor``, ``t_geometry.RaycastingScene``.
+    """
+    full = sys.modules.get("open3d")
+    if full is not None and hasattr(full, "t"):
+        return full.core, full.t.geometry
+    for name in ("open3d.pybind", "open3d.cpu.pybind"):
+        mod = sys.modules.get(name)
+        if mod is not None:
+            return mod.core, mod.t.geometry
+    spec = importlib.util.find_spec("open3d")  # locates the package without running its __init__
+    roots = list(spec.submodule_search_locations or []) if spec is not None else []
+    for root in roots:
+        for sub, name in (("", "open3d.pybind"), ("cpu", "open3d.cpu.pybind")):
+            for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+                path = Path(root, sub, "pybind" + suffix)
+                if not path.is_file():
+                    continue
+                ext = importlib.util.spec_from_file_location(name, path)
+                mod = importlib.util.module_from_spec(ext)
+                sys.modules[name] = mod
+                try:
+                    ext.loader.exec_module(mod)
+                except BaseException:
+                    del sys.modules[name]
+                    raise
+                return mod.core, mod.t.geometry
+    import open3d as o3d
+
+    return o3d.core, o3d.t.geometry
 
 
 def projected_box(K: np.ndarray, cam_from_obj: np.ndarray, pts_obj: np.ndarray, width: int, height: int,
@@ -96,7 +141,7 @@ class MeshRenderer:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, n_threads: int = 0) -> None:
-        import open3d as o3d
+        o3d_core, o3d_tgeom = open3d_raycasting()
 
         vertices = np.asarray(vertices, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
@@ -107,13 +152,13 @@ class MeshRenderer:
         self.n_threads = n_threads
         # Centre the mesh for float32 precision inside open3d; hits are shifted back.
         self._centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0)) if len(vertices) else np.zeros(3)
-        self._scene = o3d.t.geometry.RaycastingScene(nthreads=n_threads)
+        self._scene = o3d_tgeom.RaycastingScene(nthreads=n_threads)
         self._scene.add_triangles(
-            o3d.core.Tensor((vertices - self._centre).astype(np.float32)),
-            o3d.core.Tensor(faces.astype(np.uint32)),
+            o3d_core.Tensor((vertices - self._centre).astype(np.float32)),
+            o3d_core.Tensor(faces.astype(np.uint32)),
         )
         self.corners = box_corners(vertices) if len(vertices) else np.zeros((8, 3))
-        self._o3d = o3d
+        self._tensor = o3d_core.Tensor
 
     @classmethod
     def from_trimesh(cls, mesh, n_threads: int = 0) -> MeshRenderer:
@@ -194,7 +239,7 @@ class MeshRenderer:
         rays = np.empty((h * w, 6), np.float32)
         rays[:, :3] = origin
         rays[:, 3:] = d_obj
-        ans = self._scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=self.n_threads)
+        ans = self._scene.cast_rays(self._tensor(rays), nthreads=self.n_threads)
         t_hit = ans["t_hit"].numpy().reshape(h, w)
         hit = np.isfinite(t_hit) & (t_hit > 0)
         out.mask = hit

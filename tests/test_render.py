@@ -48,3 +48,28 @@ def test_projected_box_outside_and_behind():
     assert projected_box(K, T, pts, 160, 120) is None
     T[:3, 3] = [0, 0, -5]
     assert projected_box(K, T, pts, 160, 120) == (0, 0, 160, 120)
+
+
+def test_ray_casting_does_not_import_the_visualisation_package():
+    """MeshRenderer loads only open3d's compiled extension (no open3d.visualization, plotly, dash), and a
+    later full ``import open3d`` shares it; depths are the same either way."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from nerfpose.render import MeshRenderer\n"
+        "v = np.array([[-50, -50, 0], [50, -50, 0], [0, 50, 10.0]]); f = np.array([[0, 1, 2]])\n"
+        "T = np.eye(4); T[2, 3] = 500.0; K = np.array([[500.0, 0, 32], [0, 500, 24], [0, 0, 1]])\n"
+        "d1 = MeshRenderer(v, f, n_threads=1).render_depth(K, T, 64, 48)\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('dash', 'plotly') or m.startswith('open3d.visualization')]\n"
+        "assert not bad and 'open3d' not in sys.modules, bad[:5]\n"
+        "import open3d\n"
+        "from nerfpose.render import open3d_raycasting\n"
+        "assert open3d_raycasting()[1].RaycastingScene is open3d.t.geometry.RaycastingScene\n"
+        "d2 = MeshRenderer(v, f, n_threads=1).render_depth(K, T, 64, 48)\n"
+        "assert (d1 > 0).sum() > 100 and np.array_equal(d1, d2)\n"
+        "print('OK')\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-2000:]

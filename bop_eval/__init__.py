@@ -1,7 +1,7 @@
 """BOP19/BOP24 pose evaluation (VSD, MSSD, MSPD, AR; ADD, ADD-S, n° n cm; BOP24 mAP).
 
 Never imports torch, reconstruct or regress: a leaderboard user installs it lightly. open3d (for VSD
-rendering) and scipy (convex hulls, ADD-S) are imported only when needed.
+rendering; its compiled extension only) and scipy (ADD-S) are imported only when needed.
 
 Public API::
 

@@ -40,13 +40,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "ad, rete (n deg n cm). Default: vsd,mssd,mspd")
     parser.add_argument("--task", default="bop19", choices=["bop19", "bop24", "all"],
                         help="bop19 (localisation AR), bop24 (detection mAP over mssd/mspd) or all")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="processes for the error computation, split by image (default 1: this process)")
+    parser.add_argument("--workers", type=workers_arg, default=None, metavar="N|auto",
+                        help="processes for the error computation, split by image. Default auto: one per "
+                             "available core when the run has at least 1000 work units (1 per estimate-GT "
+                             "pair and error, 10 per pair for VSD), else this process alone")
     parser.add_argument("--align", type=Path,
                         help="align.json of `nerfpose align`: estimates are poses of a canonical (reconstructed) "
                              "model; each is mapped to the CAD frame (cam_from_cad = cam_from_canon @ "
                              "inv(cad_from_canon)) before evaluation")
     parser.add_argument("--out", type=Path, help="output folder (default: print only)")
+
+
+def workers_arg(text: str) -> int | None:
+    """``--workers``: a count >= 1, or ``auto`` (None: :func:`nerfpose.bop_eval.evaluate.auto_workers`)."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
 
 
 def _fmt(v) -> str:
@@ -113,7 +125,7 @@ def errors_and_tasks(args: argparse.Namespace) -> tuple[tuple[str, ...], tuple[s
     tasks = ("bop19", "bop24") if args.task == "all" else (args.task,)
     if args.task == "bop24" and args.errors == "vsd,mssd,mspd":
         names = BOP24_ERRORS
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be >= 1", field="workers")
     return names, tasks
 

@@ -10,6 +10,7 @@ Public API: :func:`evaluate` (and :data:`ERROR_SETTINGS` for what each error nam
 from __future__ import annotations
 
 import logging
+import os
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -156,11 +157,15 @@ def _pairs(rows: np.ndarray, res: Results, row_img: np.ndarray, data: EvalData) 
 
 
 def compute_errors(name: str, pair_row: np.ndarray, pair_gt: np.ndarray, res: Results, data: EvalData,
-                   timing: dict | None = None, progress: Callable[[int], None] | None = None) -> np.ndarray:
-    """Raw errors of pairs: vsd (P, 10) unitless; mssd, add, adi, ad (P,) mm; mspd (P,) px; rete (P, 2)."""
+                   timing: dict | None = None, progress: Callable[[int], None] | None = None,
+                   threads: int = 1) -> np.ndarray:
+    """Raw errors of pairs: vsd (P, 10) unitless; mssd, add, adi, ad (P,) mm; mspd (P,) px; rete (P, 2).
+
+    ``threads``: ray-casting threads of VSD (1: no thread pool is started, so the process can fork).
+    """
     P = len(pair_row)
     if name == "vsd":
-        return _vsd_errors(pair_row, pair_gt, res, data, timing, progress)
+        return _vsd_errors(pair_row, pair_gt, res, data, timing, progress, threads)
     out = np.empty((P, 2)) if name == "rete" else np.empty(P)
     if P == 0:
         return out
@@ -173,7 +178,9 @@ def compute_errors(name: str, pair_row: np.ndarray, pair_gt: np.ndarray, res: Re
         m = data.model(int(o))
         args = (res.R[pair_row[sel]], res.t[pair_row[sel]], data.gt_R[pair_gt[sel]], data.gt_t[pair_gt[sel]])
         if name == "mssd":
-            out[sel] = mssd_error(*args, m.hull_pts, m.sym_R, m.sym_t, diameter=m.diameter)
+            # Every vertex, as the toolkit (no convex hull: the pruning over symmetries makes the
+            # hull's saving smaller than scipy's import and Qhull; the max is the same value).
+            out[sel] = mssd_error(*args, m.pts, m.sym_R, m.sym_t, diameter=m.diameter)
         elif name == "mspd":
             K = data.im_K[data.gt_image[pair_gt[sel]]]
             out[sel] = mspd_error(*args, K, m.pts, m.sym_R, m.sym_t)
@@ -197,7 +204,8 @@ def check_depth_available(data: EvalData) -> None:
                          hint="leave VSD out with --errors mssd,mspd")
 
 
-def _vsd_errors(pair_row, pair_gt, res: Results, data: EvalData, timing: dict | None, progress) -> np.ndarray:
+def _vsd_errors(pair_row, pair_gt, res: Results, data: EvalData, timing: dict | None, progress,
+                threads: int = 1) -> np.ndarray:
     from nerfpose.bop_eval.vsd_render import VsdRenderer
 
     check_depth_available(data)
@@ -205,7 +213,7 @@ def _vsd_errors(pair_row, pair_gt, res: Results, data: EvalData, timing: dict | 
     if len(pair_row) == 0:
         return out
     models = {int(o): data.model(int(o)) for o in np.unique(res.obj_id[pair_row])}
-    ren = VsdRenderer(models, data.width, data.height, data.info.vsd_delta, BOP19_VSD_TAUS)
+    ren = VsdRenderer(models, data.width, data.height, data.info.vsd_delta, BOP19_VSD_TAUS, n_threads=threads)
     img = data.gt_image[pair_gt]
     durations = []
     for k in np.unique(img):
@@ -261,7 +269,7 @@ def evaluate(
     *,
     tasks: Sequence[str] = ("bop19",),
     split_type: str | None = None,
-    workers: int = 1,
+    workers: int | None = 1,
     data: EvalData | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> dict:
@@ -276,7 +284,8 @@ def evaluate(
             ``add`` (ADD, 0.1 d), ``adi`` (ADD-S), ``ad``, ``rete`` (n deg n cm) extra).
         targets: targets file (default ``test_targets_bop19.json`` of the dataset).
         tasks: ``bop19`` (localisation recalls) and/or ``bop24`` (detection mAP over mssd/mspd).
-        workers: processes for the error computation (split by image); 1 = in this process.
+        workers: processes for the error computation (split by image); 1 = in this process; None =
+            :func:`auto_workers` (one per available core when the run is large enough).
         data: already loaded dataset side (:func:`load_eval_data`), to evaluate many files fast.
         progress: called with the number of (pair, error) computations done (for progress bars).
 
@@ -483,7 +492,7 @@ def _empty_raw(name: str, n: int) -> np.ndarray:
 
 def image_chunk_errors(needed: dict[str, np.ndarray], pair_row: np.ndarray, pair_gt: np.ndarray, res: Results,
                        data: EvalData, timing: dict | None = None,
-                       progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+                       progress: Callable[[int], None] | None = None, threads: int = 1) -> dict[str, np.ndarray]:
     """Raw errors of the (estimate, GT) pairs of a chunk of target images: THE unit of error work.
 
     Pure: reads only its arguments (models, and for VSD the chunk's test depth images, are loaded
@@ -501,6 +510,7 @@ def image_chunk_errors(needed: dict[str, np.ndarray], pair_row: np.ndarray, pair
         timing: if given, gets ``{name}_s`` (seconds) per error and, for VSD, ``vsd_s_per_pair``
             and ``vsd_renders``.
         progress: called with the number of (pair, error) computations done.
+        threads: VSD ray-casting threads (1 in worker processes).
 
     Returns:
         name -> raw errors over the P pairs: vsd (P, 10) unitless, mssd/add/adi/ad (P,) mm, mspd (P,)
@@ -511,7 +521,7 @@ def image_chunk_errors(needed: dict[str, np.ndarray], pair_row: np.ndarray, pair
         t0 = _time.perf_counter()
         idx = np.flatnonzero(mask)
         full = _empty_raw(name, len(pair_row))
-        full[idx] = compute_errors(name, pair_row[idx], pair_gt[idx], res, data, timing, progress)
+        full[idx] = compute_errors(name, pair_row[idx], pair_gt[idx], res, data, timing, progress, threads)
         out[name] = full
         if timing is not None:
             timing[f"{name}_s"] = timing.get(f"{name}_s", 0.0) + _time.perf_counter() - t0
@@ -533,9 +543,39 @@ def split_pairs_by_image(pair_gt: np.ndarray, data: EvalData, n_chunks: int) -> 
     return [np.sort(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
-def _all_errors(needed: dict[str, np.ndarray], pair_row, pair_gt, res: Results, data: EvalData, workers: int,
-                timing: dict, progress) -> dict[str, np.ndarray]:
+#: ``auto_workers``: the run is split over the cores from this many work units on (one per (pair,
+#: error) computed, ten per VSD pair: a VSD pair costs about ten MSSD/MSPD pairs). Below it, starting
+#: the processes costs about what the split saves.
+AUTO_MIN_WORK = 1000
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def auto_workers(needed: dict[str, np.ndarray]) -> int:
+    """The default number of error processes: :func:`available_cores` when the work units
+    (:data:`AUTO_MIN_WORK`) of ``needed`` (error -> (P,) bool) reach AUTO_MIN_WORK and processes
+    can be forked, else 1."""
+    import multiprocessing as mp
+
+    work = sum((10 if n == "vsd" else 1) * int(np.count_nonzero(m)) for n, m in needed.items())
+    cores = available_cores()
+    if cores < 2 or work < AUTO_MIN_WORK or "fork" not in mp.get_all_start_methods():
+        return 1
+    return cores
+
+
+def _all_errors(needed: dict[str, np.ndarray], pair_row, pair_gt, res: Results, data: EvalData,
+                workers: int | None, timing: dict, progress) -> dict[str, np.ndarray]:
     """:func:`image_chunk_errors` over all pairs, in this process or split by image over ``workers``."""
+    if workers is None:
+        workers = auto_workers(needed)
+    timing["workers"] = int(workers)
     if workers <= 1 or len(pair_row) < 2:
         return image_chunk_errors(needed, pair_row, pair_gt, res, data, timing, progress)
     return _errors_in_pool(needed, pair_row, pair_gt, res, data, workers, timing, progress)
@@ -547,11 +587,12 @@ def _all_errors(needed: dict[str, np.ndarray], pair_row, pair_gt, res: Results, 
 _CTX: dict = {}
 
 
-def _worker(sel):
+def _worker(k: int):
+    sel = _CTX["chunks"][k]
     timing: dict = {}
     needed = {n: m[sel] for n, m in _CTX["needed"].items()}
     out = image_chunk_errors(needed, _CTX["pair_row"][sel], _CTX["pair_gt"][sel], _CTX["res"], _CTX["data"], timing)
-    return out, timing
+    return k, (out, timing)
 
 
 def _errors_in_pool(needed, pair_row, pair_gt, res, data: EvalData, workers: int, timing: dict, progress):
@@ -559,27 +600,33 @@ def _errors_in_pool(needed, pair_row, pair_gt, res, data: EvalData, workers: int
 
     if "vsd" in needed:
         check_depth_available(data)
+        from nerfpose.render import open3d_raycasting
+
+        open3d_raycasting()  # load the library once, before forking (no thread pool is started)
     for o in np.unique(res.obj_id[pair_row]):  # load models once, before forking
-        m = data.model(int(o))
-        if "mssd" in needed:
-            _ = m.hull_pts
+        data.model(int(o))
+    # Several chunks per process, largest first, handed out as processes free up.
     chunks = split_pairs_by_image(pair_gt, data, workers * 4)
-    _CTX.update(needed=needed, pair_row=pair_row, pair_gt=pair_gt, res=res, data=data)
-    try:
-        ctx = mp.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            parts = pool.map(_worker, chunks)
-    finally:
-        _CTX.clear()
+    chunks.sort(key=len, reverse=True)
+    _CTX.update(needed=needed, pair_row=pair_row, pair_gt=pair_gt, res=res, data=data, chunks=chunks)
     out = {n: _empty_raw(n, len(pair_row)) for n in needed}
     durations = []
-    for sel, (vals, tim) in zip(chunks, parts):
-        for n in needed:
-            out[n][sel] = vals[n]
-            timing[f"{n}_s"] = timing.get(f"{n}_s", 0.0) + tim.get(f"{n}_s", 0.0)
-        durations.extend(tim.get("vsd_s_per_pair", []))
-        if progress:
-            progress(int(sum(np.count_nonzero(m[sel]) for m in needed.values())))
+    renders = 0
+    try:
+        ctx = mp.get_context("fork")
+        with ctx.Pool(min(workers, len(chunks))) as pool:
+            for k, (vals, tim) in pool.imap_unordered(_worker, range(len(chunks))):
+                sel = chunks[k]
+                for n in needed:
+                    out[n][sel] = vals[n]
+                    timing[f"{n}_s"] = timing.get(f"{n}_s", 0.0) + tim.get(f"{n}_s", 0.0)
+                durations.extend(tim.get("vsd_s_per_pair", []))
+                renders += tim.get("vsd_renders", 0)
+                if progress:
+                    progress(int(sum(np.count_nonzero(m[sel]) for m in needed.values())))
+    finally:
+        _CTX.clear()
     if "vsd" in needed:
         timing["vsd_s_per_pair"] = durations
+        timing["vsd_renders"] = renders
     return out

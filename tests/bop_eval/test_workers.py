@@ -1,0 +1,83 @@
+"""The unit of error work (image_chunk_errors), its split over processes, and the automatic rule."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import numpy as np
+import pytest
+
+from nerfpose.bop_eval.data import load_eval_data
+from nerfpose.cli import main
+from nerfpose.datasets.bop_io import save_results_csv
+
+ev = importlib.import_module("nerfpose.bop_eval.evaluate")  # the package exports evaluate() by that name
+
+
+@pytest.fixture(scope="module")
+def pairs(synth, synth_results):
+    root, _ = synth
+    res = synth_results
+    data = load_eval_data(root, "synthbop")
+    row_img = ev._row_images(res, data)
+    sel, _ = ev._select_bop19(res, row_img, data)
+    pr, pg = ev._pairs(sel, res, row_img, data)
+    needed = {n: np.ones(len(pr), bool) for n in ("vsd", "mssd", "mspd", "rete")}
+    needed["mspd"][::3] = False  # some pairs not needed: NaN
+    return res, data, pr, pg, needed
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[n], b[n], equal_nan=True) for n in a)
+
+
+def test_chunks_of_images_give_the_same_errors_to_the_bit(pairs):
+    res, data, pr, pg, needed = pairs
+    whole = ev.image_chunk_errors(needed, pr, pg, res, data)
+    assert np.isnan(whole["mspd"][0]) and np.isfinite(whole["mspd"][1])
+    for n_chunks in (2, 5):
+        chunks = ev.split_pairs_by_image(pg, data, n_chunks)
+        assert sorted(np.concatenate(chunks).tolist()) == list(range(len(pr)))
+        imgs = [set(data.gt_image[pg[c]].tolist()) for c in chunks]
+        assert all(not (a & b) for i, a in enumerate(imgs) for b in imgs[i + 1:]), "an image in two chunks"
+        merged = {n: np.full_like(v, np.nan) for n, v in whole.items()}
+        for c in reversed(chunks):  # any order
+            part = ev.image_chunk_errors({n: m[c] for n, m in needed.items()}, pr[c], pg[c], res, data)
+            for n in merged:
+                merged[n][c] = part[n]
+        assert _same(merged, whole)
+    # And in forked processes.
+    timing: dict = {}
+    assert _same(ev._all_errors(needed, pr, pg, res, data, 2, timing, None), whole)
+    assert timing["workers"] == 2 and len(timing["vsd_s_per_pair"]) > 0
+
+
+def test_auto_rule(monkeypatch):
+    monkeypatch.setattr(ev, "available_cores", lambda: 2)
+    small = {"mssd": np.ones(400, bool), "mspd": np.ones(400, bool)}
+    assert ev.auto_workers(small) == 1
+    assert ev.auto_workers({**small, "mspd": np.ones(600, bool)}) == 2  # 1000 units
+    assert ev.auto_workers({"vsd": np.ones(100, bool)}) == 2  # 10 units per VSD pair
+    assert ev.auto_workers({"vsd": np.r_[np.ones(99, bool), np.zeros(50, bool)]}) == 1
+    monkeypatch.setattr(ev, "available_cores", lambda: 1)
+    assert ev.auto_workers({"vsd": np.ones(1000, bool)}) == 1
+
+
+def test_workers_option(synth, synth_results, tmp_path, capsys):
+    root, _ = synth
+    p = tmp_path / "m_synthbop-test.csv"
+    save_results_csv(p, synth_results)
+    outs = []
+    for w in (["--workers", "auto"], [], ["--workers", "2"]):
+        out = tmp_path / f"out{len(outs)}"
+        assert main(["eval", str(p), "--datasets-root", str(root), "--errors", "mssd,mspd", *w, "--out", str(out)]) == 0
+        outs.append(json.loads((out / p.stem / "scores_bop19.json").read_text()))
+    assert outs[0]["meta"]["timing"]["workers"] == 1  # a small run stays in this process
+    assert outs[2]["meta"]["timing"]["workers"] == 2
+    for o in outs:
+        o["meta"].pop("timing")
+    assert outs[0] == outs[1] == outs[2]
+    assert main(["eval", str(p), "--datasets-root", str(root), "--workers", "0"]) == 2
+    assert main(["eval", str(p), "--datasets-root", str(root), "--workers", "two"]) == 2
+    assert "--workers" in capsys.readouterr().err

@@ -27,6 +27,11 @@ def chunks(n_pairs: int, per_pair: int, budget: int = 2_000_000):
         yield slice(a, min(n_pairs, a + step))
 
 
+#: Up to this many symmetries MSSD / MSPD evaluate every (symmetry, point) densely (batched matmul);
+#: beyond it the min over symmetries is pruned (:func:`min_sym_max_pts`).
+DENSE_MAX_SYM = 8
+
+
 def probe_points(pts: np.ndarray, n_dirs: int = 48) -> np.ndarray:
     """Indices of extreme points of ``pts`` (N, 3), coarse first: the 8 farthest from the centre, then
     the farthest both ways along ``n_dirs`` fixed directions (each index once, in that order).

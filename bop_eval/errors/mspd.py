@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nerfpose.bop_eval.errors._common import as_poses, chunks, min_sym_max_pts, probe_points
+from nerfpose.bop_eval.errors._common import DENSE_MAX_SYM, as_poses, chunks, min_sym_max_pts, probe_points
 from nerfpose.errors import check_shape
 
 _SAFE_MAGNITUDE = 1e100
@@ -17,11 +17,12 @@ def mspd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, K: 
     ``proj(x) = (K x)[:2] / (K x)[2]``, with no check for points behind the camera (as the toolkit).
     No shortcut: far-away estimates get their real, large value; NaN poses give NaN.
 
-    Evaluated in float64: per (pair, symmetry) ``M = K R_g R_s``, ``c = K (R_g t_s + t_g)`` (and ``K R_e``,
-    ``K t_e``), then per point ``x_i = M_i0 p_x + M_i1 p_y + M_i2 p_z + c_i`` and ``u = x_0 / x_2``, ``v =
-    x_1 / x_2`` by element-wise operations in a fixed order; the min over symmetries is pruned exactly
-    (:func:`nerfpose.bop_eval.errors._common.min_sym_max_pts`), so the value equals the dense
-    evaluation of the same formula to the bit. Pairs where a GT-side point could reach the camera
+    Evaluated in float64. With up to ``DENSE_MAX_SYM`` symmetries every (symmetry, point) is evaluated
+    (batched matmul). With more: per (pair, symmetry) ``M = K R_g R_s``, ``c = K (R_g t_s + t_g)`` (and
+    ``K R_e``, ``K t_e``), then per point ``x_i = M_i0 p_x + M_i1 p_y + M_i2 p_z + c_i`` and ``u = x_0 /
+    x_2``, ``v = x_1 / x_2`` by element-wise operations in a fixed order, and the min over symmetries
+    pruned exactly (:func:`nerfpose.bop_eval.errors._common.min_sym_max_pts`), so the value equals the
+    dense evaluation of that formula to the bit. Pairs where a GT-side point could reach the camera
     plane (a division by ~0) or any input is not finite are evaluated densely.
 
     Args:
@@ -47,6 +48,18 @@ def mspd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, K: 
     S, N, P = len(sym_R), len(pts), len(R_e)
     out = np.empty(P)
     if P == 0:
+        return out.reshape(lead)
+    if S <= DENSE_MAX_SYM:
+        ptsT = pts.T
+        for sl in chunks(P, (S + 1) * N * 3):
+            Kc = K[sl]
+            xe = (Kc @ R_e[sl]) @ ptsT + (Kc @ t_e[sl, :, None])                 # (P, 3, N)
+            ue_ = xe[:, :2] / xe[:, 2:3]
+            Rgs = np.einsum("pij,sjk->psik", R_g[sl], sym_R)                       # (P, S, 3, 3)
+            tgs = np.einsum("pij,sj->psi", R_g[sl], sym_t) + t_g[sl, None]         # (P, S, 3)
+            xg = (Kc[:, None] @ Rgs) @ ptsT + (Kc[:, None] @ tgs[..., None])       # (P, S, 3, N)
+            d = ue_[:, None] - xg[:, :, :2] / xg[:, :, 2:3]                        # (P, S, 2, N)
+            out[sl] = np.sqrt(np.einsum("psin,psin->psn", d, d).max(axis=-1).min(axis=-1))
         return out.reshape(lead)
     X, Y, Z = (np.ascontiguousarray(pts[:, i]) for i in range(3))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nerfpose.bop_eval.errors._common import as_poses, min_sym_max_pts, probe_points
+from nerfpose.bop_eval.errors._common import DENSE_MAX_SYM, as_poses, chunks, min_sym_max_pts, probe_points
 from nerfpose.errors import check_shape
 
 #: Inputs (mm, rotation entries) below this magnitude cannot overflow float64 in the squared distances.
@@ -17,11 +17,12 @@ def mssd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts
     """MSSD of pose pairs: ``min_S max_p ||(R_e p + t_e) - (R_g R_s p + R_g t_s + t_g)||``.
 
     Evaluated as ``sqrt(min_S max_p |A_s p + b_s|^2)`` with ``A_s = R_e - R_g R_s`` and ``b_s = t_e -
-    (R_g t_s + t_g)`` per (pair, symmetry), float64, each point's squared distance by element-wise
-    operations in a fixed order; the min over symmetries is pruned exactly
-    (:func:`nerfpose.bop_eval.errors._common.min_sym_max_pts`: symmetries whose lower bound from a few
-    extreme points cannot undercut the best full max are skipped), so the value equals the dense
-    evaluation of the same formula to the bit.
+    (R_g t_s + t_g)`` per (pair, symmetry), float64. With up to ``DENSE_MAX_SYM`` symmetries every
+    (symmetry, point) is evaluated (batched matmul). With more, each point's squared distance is
+    computed by element-wise operations in a fixed order and the min over symmetries is pruned
+    exactly (:func:`nerfpose.bop_eval.errors._common.min_sym_max_pts`: symmetries whose lower bound
+    from a few extreme points cannot undercut the best full max are skipped), so the value equals
+    the dense evaluation of that formula to the bit.
 
     Args:
         R_e, R_g: (..., 3, 3) estimated / GT rotations ``cam_from_obj``.
@@ -52,6 +53,12 @@ def mssd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts
     A = R_e[idx, None] - np.einsum("pij,sjk->psik", R_g[idx], sym_R)
     b = t_e[idx, None] - (np.einsum("pij,sj->psi", R_g[idx], sym_t) + t_g[idx, None])
     S = len(sym_R)
+    if S <= DENSE_MAX_SYM:
+        ptsT = pts.T
+        for sl in chunks(len(idx), S * len(pts) * 3):
+            d = A[sl] @ ptsT + b[sl, :, :, None]                                   # (P, S, 3, N)
+            out[idx[sl]] = np.sqrt(np.einsum("psin,psin->psn", d, d).max(axis=-1).min(axis=-1))
+        return out.reshape(lead)
     X, Y, Z = (np.ascontiguousarray(pts[:, i]) for i in range(3))
     A2 = A.reshape(-1, 3, 3)
     b2 = b.reshape(-1, 3)

@@ -24,7 +24,7 @@ from nerfpose.bop_eval.errors.add import adi as adi_error
 from nerfpose.bop_eval.errors.mspd import mspd as mspd_error
 from nerfpose.bop_eval.errors.mssd import mssd as mssd_error
 from nerfpose.bop_eval.errors.rete import rete as rete_error
-from nerfpose.bop_eval.errors.vsd import BOP19_VSD_TAUS, depth_to_dist
+from nerfpose.bop_eval.errors.vsd import BOP19_VSD_TAUS
 from nerfpose.bop_eval.matching import bop19_gt_valid, greedy_match, gt_matches
 from nerfpose.bop_eval.results_check import average_time_per_image, check_results, raise_first
 from nerfpose.bop_eval.scoring import detection_ap, mean_ap, recall_scores
@@ -224,11 +224,10 @@ def _vsd_errors(pair_row, pair_gt, res: Results, data: EvalData, timing: dict | 
         if depth.shape != (data.height, data.width):
             raise InputError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, the dataset's image size is "
                              f"{data.width}x{data.height}", file=path, field="depth")
-        dist_test = depth_to_dist(depth, K)
         for p in sel:
             r, g = pair_row[p], pair_gt[p]
             t0 = _time.perf_counter()
-            out[p] = ren.vsd(int(res.obj_id[r]), K, res.R[r], res.t[r], data.gt_R[g], data.gt_t[g], dist_test,
+            out[p] = ren.vsd(int(res.obj_id[r]), K, res.R[r], res.t[r], data.gt_R[g], data.gt_t[g], depth,
                              gt_key=int(g))
             durations.append(_time.perf_counter() - t0)
         if progress:

@@ -82,12 +82,14 @@ class VsdRenderer:
         return val
 
     def vsd(self, obj_id: int, K: np.ndarray, R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray,
-            t_g: np.ndarray, dist_test: np.ndarray, gt_key: Hashable | None = None) -> np.ndarray:
+            t_g: np.ndarray, depth_test: np.ndarray, gt_key: Hashable | None = None) -> np.ndarray:
         """VSD (T,) of one estimate against one GT instance.
 
         Args:
             obj_id: object. K: (3, 3). R_e, R_g: (3, 3). t_e, t_g: (3,) mm.
-            dist_test: (height, width) distance map of the test depth (:func:`depth_to_dist`), mm.
+            depth_test: (height, width) test depth, mm; converted to distances (:func:`depth_to_dist`)
+                only inside the union of the two rendered boxes (element-wise: the same values as
+                converting the whole image).
             gt_key: cache key of the GT render (None: not cached).
         """
         m = self.models[obj_id]
@@ -118,5 +120,5 @@ class VsdRenderer:
                 full[box[1] - y0:box[3] - y0, box[0] - x0:box[2] - x0] = d
             return full
 
-        return vsd_from_dist(dist_test[y0:y1, x0:x1], paste(box_e, de), paste(box_g, dg), self.delta,
-                             self.taus, m.diameter)
+        dist_test = depth_to_dist(depth_test[y0:y1, x0:x1], K, x0, y0)
+        return vsd_from_dist(dist_test, paste(box_e, de), paste(box_g, dg), self.delta, self.taus, m.diameter)

@@ -47,8 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override legacy_pattern of board.yaml (OpenCV < 4.6 ChArUco layout)")
     p.add_argument("--workers", type=int, default=2, help="detection threads (default 2)")
     p.add_argument("--max-rms", type=float, default=SelectConfig.max_rms_px, help="drop frames above this RMS (px)")
-    p.add_argument("--max-rot-std", type=float, default=SelectConfig.max_rot_std_deg,
-                   help="drop frames whose 1-sigma rotation uncertainty exceeds this (deg)")
+    p.add_argument("--max-rot-err", type=float, default=SelectConfig.max_rot_err_deg,
+                   help="drop frames whose predicted rotation error (3 sigma, from the pose covariance and "
+                        "the image noise) exceeds this (deg, default %(default)s)")
+    p.add_argument("--max-trans-err", type=float, default=SelectConfig.max_trans_err_mm,
+                   help="drop frames whose predicted translation error (3 sigma) exceeds this (mm, default "
+                        "%(default)s)")
     p.add_argument("--dup-deg", type=float, default=SelectConfig.dup_deg, help="near-duplicate rotation (deg)")
     p.add_argument("--dup-mm", type=float, default=SelectConfig.dup_mm, help="near-duplicate camera distance (mm)")
     p.add_argument("--out", type=Path, required=True, help="SCENE_DIR to write (replaced when complete)")
@@ -69,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
         poses=args.poses, every=args.every, max_frames=args.max_frames, matching=args.matching,
         colmap_model=args.colmap_model, workers=args.workers, legacy_pattern=args.legacy_pattern,
         detector=DetectorConfig(),
-        select=SelectConfig(max_rms_px=args.max_rms, max_rot_std_deg=args.max_rot_std, dup_deg=args.dup_deg,
+        select=SelectConfig(max_rms_px=args.max_rms, max_rot_err_deg=args.max_rot_err,
+                            max_trans_err_mm=args.max_trans_err, dup_deg=args.dup_deg,
                             dup_mm=args.dup_mm))
     try:
         rep = run_capture(cfg, progress)

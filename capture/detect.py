@@ -38,6 +38,21 @@ class DetectorConfig:
             4x the median residual).
         min_spread_mm: the detected board points must span at least this much in their second
             principal direction (rejects nearly collinear corner sets).
+        refine_markers: board-guided recovery of missed markers (OpenCV's
+            ``CharucoParameters.tryRefineMarkers`` / ``ArucoDetector.refineDetectedMarkers``: markers
+            the board predicts from the found ones are looked for again, with looser thresholds).
+        corner_fit: refit every ChArUco corner by the edge model of :mod:`nerfpose.capture.corners`
+            (window = a fixed board-frame neighbourhood, so it follows the square's size in pixels)
+            instead of keeping OpenCV's ``cornerSubPix`` position.
+        recover_corners: also fit the board's corners that OpenCV did not report (predicted by local
+            homographies from the points found) and keep those whose fit is a clean corner of the
+            expected colours, contrast and directions.
+        corner_half: the corner-fit window, as a fraction of the square on each side of the corner.
+        fit_below_px: a corner OpenCV found takes the fit's position only where its clean neighbourhood
+            (the marker-free quarter square, along the most foreshortened direction, in px) is under
+            this: there OpenCV's ``cornerSubPix`` window (+-5 px, ``cornerRefinementWinSize``) with 3 px
+            of edge blur no longer fits inside it. Above it both place the corner equally well on
+            renders, and OpenCV's is kept (``inf``: always the fit).
     """
 
     min_corners: int = 6
@@ -45,6 +60,11 @@ class DetectorConfig:
     marker_refinement: str = "contour"
     outlier_px: float = 1.0
     min_spread_mm: float = 20.0
+    refine_markers: bool = True
+    corner_fit: bool = True
+    recover_corners: bool = True
+    corner_half: float = 0.22
+    fit_below_px: float = 8.0
 
 
 @dataclass
@@ -52,13 +72,17 @@ class FrameDetection:
     """What one frame gave. Arrays: ``charuco_ids`` (N,), ``charuco_px`` (N, 2), ``marker_ids`` (M,),
     ``marker_px`` (M, 4, 2) in pixels of the (distorted) input image; ``charuco_sym`` (N,) the
     point-symmetry defect of each ChArUco corner (see :func:`corner_symmetry`; high = partly hidden,
-    shadowed or otherwise damaged corner).
+    shadowed or otherwise damaged corner). ``n_recovered``: ChArUco corners OpenCV did not report that
+    the board-guided fit added (:mod:`nerfpose.capture.corners`).
 
     Pose fields (filled by :func:`estimate_pose`): ``cam_from_board`` (4, 4) mm or None, ``method``
     (``charuco`` | ``markers`` | None), ``rms_px`` (reprojection RMS of the points used), ``n_points``,
     ``n_outliers`` (points dropped by the PnP residual test), ``n_asymmetric`` (ChArUco corners left out
-    by the symmetry test), ``rot_std_deg`` / ``trans_std_mm`` (1-sigma pose uncertainty from the PnP Jacobian and
-    the residuals), ``reason`` (why there is no pose).
+    by the symmetry test), ``rot_std_deg`` / ``trans_std_mm`` (RMS pose error predicted from the PnP
+    Jacobian and the image noise ``noise_px``: the frame's own residual, pooled
+    with the capture's by :func:`predict_pose_errors`), ``cov_unit`` (6, 6) the pose covariance per unit
+    image noise (rvec rad, tvec mm), ``res_ssr`` / ``res_dof`` the residual sum of squares (px^2) and
+    its degrees of freedom, ``reason`` (why there is no pose).
     """
 
     index: int
@@ -71,6 +95,7 @@ class FrameDetection:
     marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     marker_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
     blur: float = 0.0
+    n_recovered: int = 0
     cam_from_board: np.ndarray | None = None
     method: str | None = None
     rms_px: float | None = None
@@ -80,6 +105,10 @@ class FrameDetection:
     rot_std_deg: float | None = None
     trans_std_mm: float | None = None
     reason: str | None = None
+    cov_unit: np.ndarray | None = None
+    res_ssr: float | None = None
+    res_dof: int | None = None
+    noise_px: float | None = None
 
     @property
     def n_corners(self) -> int:
@@ -105,6 +134,10 @@ class BoardDetector:
         self.marker_ids_board, self.marker_obj = marker_corners_mm(spec)
         self._marker_index = {int(i): k for k, i in enumerate(self.marker_ids_board)}
         self.corner_obj = charuco_corners_mm(spec) if spec.type == "charuco" else np.zeros((0, 3))
+        if spec.type == "charuco":
+            from .corners import quadrant_sign
+
+            self._quadrant = quadrant_sign(spec, self.corner_obj)
 
     def _detector(self):
         det = getattr(self._local, "det", None)
@@ -114,10 +147,13 @@ class BoardDetector:
             dp.cornerRefinementMethod = REFINEMENTS[self.config.marker_refinement]
             board = make_cv_board(self.spec)
             if self.spec.type == "charuco":
-                det = cv2.aruco.CharucoDetector(board, cv2.aruco.CharucoParameters(), dp)
+                cp = cv2.aruco.CharucoParameters()
+                cp.tryRefineMarkers = bool(self.config.refine_markers)
+                det = cv2.aruco.CharucoDetector(board, cp, dp)
             else:
-                det = cv2.aruco.ArucoDetector(board.getDictionary(), dp)
+                det = cv2.aruco.ArucoDetector(board.getDictionary(), dp, cv2.aruco.RefineParameters())
             self._local.det = det
+            self._local.board = board
         return det
 
     def detect(self, image: np.ndarray, index: int = 0, name: str = "") -> FrameDetection:
@@ -131,16 +167,89 @@ class BoardDetector:
             if ci is not None and len(ci):
                 det.charuco_ids = np.asarray(ci).ravel().astype(int)
                 det.charuco_px = np.asarray(cc, dtype=np.float64).reshape(-1, 2)
-                det.charuco_sym = corner_symmetry(gray, det.charuco_px)
         else:
-            mc, mi, _ = self._detector().detectMarkers(gray)
+            ad = self._detector()
+            mc, mi, rej = ad.detectMarkers(gray)
+            if self.config.refine_markers and mi is not None and len(mi):
+                mc, mi, rej, _ = ad.refineDetectedMarkers(gray, self._local.board, mc, mi, rej)
         if mi is not None and len(mi):
             ids = np.asarray(mi).ravel().astype(int)
             keep = np.array([int(i) in self._marker_index for i in ids], bool)
             det.marker_ids = ids[keep]
             det.marker_px = np.asarray(mc, dtype=np.float64).reshape(-1, 4, 2)[keep]
+        if self.spec.type == "charuco" and self.config.corner_fit and (det.n_markers or det.n_corners):
+            self._fit_corners(gray, det)
+        if det.n_corners:
+            det.charuco_sym = corner_symmetry(gray, det.charuco_px)
         det.blur = blur_measure(gray, _points_of(det))
         return det
+
+    def _fit_corners(self, gray: np.ndarray, det: FrameDetection) -> None:
+        """Refit the found ChArUco corners (and, with ``recover_corners``, add the missed ones) in place.
+
+        Each board corner is predicted by a local homography of the board points found within 1.6
+        squares (ChArUco corners and marker corners), fitted with the corner model, and kept when the
+        fit is a clean corner: converged near the prediction, the colours of the board around it, a
+        contrast at least a third of the frame's median, edge directions within 12 deg of the
+        prediction, a model RMS below 0.25 of the contrast. OpenCV's corners failing that keep their
+        ``cornerSubPix`` position; recovered ones failing it are not added.
+        """
+        from .corners import apply_homography, expected_contrast_sign, fit_corners, local_homographies
+
+        cfg = self.config
+        S = float(self.spec.square_mm)
+        src_mm = [self.corner_obj[det.charuco_ids, :2]]
+        src_px = [det.charuco_px]
+        if det.n_markers:
+            k = np.array([self._marker_index[int(i)] for i in det.marker_ids])
+            src_mm.append(self.marker_obj[k].reshape(-1, 3)[:, :2])
+            src_px.append(det.marker_px.reshape(-1, 2))
+        src_mm = np.concatenate(src_mm)
+        src_px = np.concatenate(src_px)
+        n_all = len(self.corner_obj)
+        found = np.zeros(n_all, bool)
+        found[det.charuco_ids] = True
+        cand = np.arange(n_all) if cfg.recover_corners else det.charuco_ids
+        H, _ = local_homographies(self.corner_obj[cand, :2], src_mm, src_px, 1.6 * S)
+        valid = np.all(np.isfinite(H.reshape(len(cand), -1)), axis=1)
+        cand, H = cand[valid], H[valid]
+        if len(cand) == 0:
+            return
+        pred, J = apply_homography(H, self.corner_obj[cand, :2])
+        init = pred.copy()
+        pos = {int(i): k for k, i in enumerate(det.charuco_ids)}
+        is_found = found[cand]
+        for j in np.flatnonzero(is_found):
+            init[j] = det.charuco_px[pos[int(cand[j])]]
+        h, w = gray.shape[:2]
+        inside = (init[:, 0] >= 2) & (init[:, 1] >= 2) & (init[:, 0] <= w - 3) & (init[:, 1] <= h - 3)
+        cand, H, J, init, pred, is_found = cand[inside], H[inside], J[inside], init[inside], pred[inside], is_found[inside]
+        if len(cand) == 0:
+            return
+        fit = fit_corners(gray, init, J, S, cfg.corner_half)
+        area = np.abs(np.linalg.det(J)) * (2 * cfg.corner_half * S) ** 2
+        sign = expected_contrast_sign(self._quadrant[cand], J)
+        moved = np.linalg.norm(fit["px"] - init, axis=1)
+        good = (fit["ok"] & (np.sign(fit["contrast"]) == sign) & (fit["n_px"] >= 0.7 * area)
+                & (fit["rms"] < 0.25) & (fit["angle_deg"] < 12.0) & (fit["blur"] < 0.25 * np.sqrt(area)))
+        ref = np.abs(fit["contrast"][good & is_found])
+        ref = float(np.median(ref)) if len(ref) else float(np.median(np.abs(fit["contrast"][good]))) if good.any() else 0.0
+        good &= np.abs(fit["contrast"]) >= ref / 3.0
+        # the fit must land within a pixel (or a tenth of the square) of where it started (OpenCV's
+        # corner, or the prediction): farther, it has latched onto another edge
+        sq_px = np.sqrt(np.abs(np.linalg.det(J))) * S
+        good &= moved < np.maximum(1.0, 0.1 * sq_px)
+        clean_px = np.linalg.svd(J, compute_uv=False)[:, -1] * 0.5 * (S - self.spec.marker_mm)
+        good &= ~is_found | (clean_px < cfg.fit_below_px)
+        px = det.charuco_px.copy()
+        for j in np.flatnonzero(good & is_found):
+            px[pos[int(cand[j])]] = fit["px"][j]
+        new = np.flatnonzero(good & ~is_found)
+        ids = np.concatenate([det.charuco_ids, cand[new]]).astype(int)
+        px = np.concatenate([px, fit["px"][new]])
+        order = np.argsort(ids, kind="stable")
+        det.charuco_ids, det.charuco_px = ids[order], px[order]
+        det.n_recovered = len(new)
 
 
 def corner_symmetry(gray: np.ndarray, corners_px: np.ndarray, rel_radius: float = 0.12,
@@ -295,22 +404,71 @@ def solve_board_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.nd
         if b2 is not None:
             best = b2
     rms, R, t, rv, tv, res = best
-    # 1-sigma pose uncertainty from the Jacobian of the projection (rvec, tvec) and the residual level
+    # pose covariance per unit image noise: (J^T J)^-1 of the projection's Jacobian in (rvec, tvec)
     _, J = cv2.projectPoints(obj[inl], rv, tv, K, dist)
     J = J[:, :6]
-    sigma = max(rms, 0.05)
     try:
-        cov = np.linalg.inv(J.T @ J) * sigma**2
-        rot_std = float(np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3]).max())))
-        trans_std = float(np.sqrt(np.linalg.eigvalsh(cov[3:, 3:]).max()))
+        cov_unit = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
-        rot_std = trans_std = float("inf")
+        cov_unit = np.full((6, 6), np.inf)
+    ssr = float(np.sum(res[inl] ** 2))
+    dof = int(2 * inl.sum() - 6)
+    sigma = np.sqrt(ssr / dof) if dof > 0 else float("inf")
+    rot_std, trans_std = pose_std(cov_unit, max(sigma, 0.02))
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t
     res = np.where(inl, res, np.nan)
     return {"cam_from_board": T, "rms_px": rms, "residuals": res, "inliers": inl,
-            "rot_std_deg": rot_std, "trans_std_mm": trans_std}
+            "rot_std_deg": rot_std, "trans_std_mm": trans_std, "cov_unit": cov_unit, "ssr": ssr, "dof": dof}
+
+
+def pose_std(cov_unit: np.ndarray, sigma_px: float) -> tuple[float, float]:
+    """RMS rotation (deg) and translation (mm) error of a pose whose covariance per unit image noise is
+    ``cov_unit`` (6, 6) (rvec rad, tvec mm) at ``sigma_px`` image noise per coordinate: the square roots
+    of the traces of the rotation and translation blocks (the expected size of the 3D error, not one
+    axis of it)."""
+    if not np.all(np.isfinite(cov_unit)) or not np.isfinite(sigma_px):
+        return float("inf"), float("inf")
+    cov = cov_unit * sigma_px**2
+    rot = float(np.degrees(np.sqrt(max(np.trace(cov[:3, :3]), 0.0))))
+    tr = float(np.sqrt(max(np.trace(cov[3:, 3:]), 0.0)))
+    return rot, tr
+
+
+def predict_pose_errors(dets: list[FrameDetection], prior_dof: float = 10.0,
+                        min_sigma_px: float = 0.02) -> list[FrameDetection]:
+    """Each pose's uncertainty from its geometry and an image-noise level that pools the capture.
+
+    A frame's own residual estimates the image noise from only ``2N - 6`` degrees of freedom (6 for 6
+    corners), too few to trust alone; the capture's noise (the median over its frames of the same
+    method, ChArUco or marker corners) is added as a prior worth ``prior_dof`` degrees of freedom:
+    ``sigma^2 = (dof s_frame^2 + prior_dof s_capture^2) / (dof + prior_dof)``. A frame whose corners
+    are worse than the capture's (a spoilt corner the outlier test kept) keeps its larger figure.
+
+    Returns copies of ``dets`` with ``noise_px``, ``rot_std_deg`` and ``trans_std_mm`` (RMS error, see
+    :func:`pose_std`) set where there is a pose.
+    """
+    out = []
+    pooled = {}
+    for m in ("charuco", "markers"):
+        v = [d.res_ssr / d.res_dof for d in dets if d.method == m and d.res_dof and d.res_dof > 0]
+        pooled[m] = float(np.sqrt(np.median(v))) if v else None
+    for d in dets:
+        if d.cam_from_board is None or d.cov_unit is None:
+            out.append(d)
+            continue
+        s0 = pooled.get(d.method)
+        dof = max(d.res_dof or 0, 0)
+        s2_frame = d.res_ssr / dof if dof > 0 else 0.0
+        if s0 is None:
+            s2 = s2_frame
+        else:
+            s2 = (dof * s2_frame + prior_dof * s0**2) / (dof + prior_dof)
+        sigma = max(float(np.sqrt(s2)), min_sigma_px)
+        rot, tr = pose_std(d.cov_unit, sigma)
+        out.append(replace(d, noise_px=sigma, rot_std_deg=rot, trans_std_mm=tr))
+    return out
 
 
 def estimate_pose(det: FrameDetection, detector: BoardDetector, K: np.ndarray, dist: np.ndarray | None,
@@ -325,7 +483,8 @@ def estimate_pose(det: FrameDetection, detector: BoardDetector, K: np.ndarray, d
     """
     cfg = detector.config
     out = replace(det, cam_from_board=None, method=None, rms_px=None, n_points=0, n_outliers=0, n_asymmetric=0,
-                  rot_std_deg=None, trans_std_mm=None, reason=None)
+                  rot_std_deg=None, trans_std_mm=None, reason=None, cov_unit=None, res_ssr=None, res_dof=None,
+                  noise_px=None)
     candidates = []
     if det.n_corners >= cfg.min_corners:
         candidates.append("charuco")
@@ -359,6 +518,10 @@ def estimate_pose(det: FrameDetection, detector: BoardDetector, K: np.ndarray, d
         out.n_asymmetric = n_asym
         out.rot_std_deg = sol["rot_std_deg"]
         out.trans_std_mm = sol["trans_std_mm"]
+        out.cov_unit = sol["cov_unit"]
+        out.res_ssr = sol["ssr"]
+        out.res_dof = sol["dof"]
+        out.noise_px = float(np.sqrt(sol["ssr"] / sol["dof"])) if sol["dof"] > 0 else None
         out.reason = None
         return out
     return out

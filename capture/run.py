@@ -37,10 +37,11 @@ from .detect import (
     FrameDetection,
     detect_frames,
     estimate_pose,
+    predict_pose_errors,
     symmetry_inliers,
 )
 from .scene import Undistorter, preview_image, rgb_name, write_rgb, write_scene_camera
-from .select import SelectConfig, select_frames
+from .select import SelectConfig, predicted_errors, select_frames, why_dropped
 from .source import FrameSource
 
 log = logging.getLogger(__name__)
@@ -132,13 +133,17 @@ def diagnose_board(src: FrameSource, dets: list[FrameDetection], spec: BoardSpec
     return None
 
 
-def _frame_entry(d: FrameDetection, reason: str | None, extra: dict) -> dict:
+def _frame_entry(d: FrameDetection, reason: str | None, extra: dict, sel: SelectConfig,
+                 med_blur: float | None = None) -> dict:
+    rot_err, tr_err = predicted_errors(d, sel)
     e = {"index": d.index, "name": d.name, "kept": reason is None, "reason": reason,
-         "n_markers": d.n_markers, "n_corners": d.n_corners,
+         "why": why_dropped(d, reason, sel, med_blur),
+         "n_markers": d.n_markers, "n_corners": d.n_corners, "n_recovered": d.n_recovered,
          "corners": [[int(i), round(float(u), 3), round(float(v), 3)] for i, (u, v) in zip(d.charuco_ids, d.charuco_px)],
          "board_method": d.method, "rms_px": _r(d.rms_px), "n_points": d.n_points, "n_outliers": d.n_outliers,
-         "n_asymmetric": d.n_asymmetric,
-         "rot_std_deg": _r(d.rot_std_deg), "trans_std_mm": _r(d.trans_std_mm), "blur": _r(d.blur, 1)}
+         "n_asymmetric": d.n_asymmetric, "noise_px": _r(d.noise_px),
+         "rot_std_deg": _r(d.rot_std_deg), "trans_std_mm": _r(d.trans_std_mm),
+         "predicted_rot_err_deg": _r(rot_err), "predicted_trans_err_mm": _r(tr_err), "blur": _r(d.blur, 1)}
     e.update(extra)
     return e
 
@@ -228,6 +233,7 @@ def run_capture(cfg: CaptureConfig, progress: Callable[[str, int], Callable[[int
         sym_max = symmetry_inliers([d.charuco_sym for d in dets], cfg.sym_z)[1]
         dets = [d if d.reason == "unreadable" or d.index in size_bad else
                 estimate_pose(d, detector, K, dist, sym_max if np.isfinite(sym_max) else None) for d in dets]
+        dets = predict_pose_errors(dets)
         sel_cfg = replace(cfg.select, max_frames=cfg.max_frames if cfg.poses == "board" else None)
         reasons = select_frames(dets, spec.centre_mm, sel_cfg)
     else:
@@ -419,13 +425,15 @@ def _read_only(src: FrameSource, workers: int, upd) -> list[FrameDetection]:
 def _report(cfg, src, spec, dets, reasons, hint, K, dist, calib, method_of, colmap_info, cross, metric, size,
             status) -> dict:
     frames = []
+    blurs = [d.blur for d in dets if d.cam_from_board is not None]
+    med_blur = float(np.median(blurs)) if blurs else None
     for d, r in zip(dets, reasons):
         extra = {"im_id": d.index if d.index in method_of else None, "pose_method": method_of.get(d.index)}
         if calib is not None:
             extra["calib_rms_px"] = _r(calib.per_frame_rms.get(d.index, calib.rejected.get(d.index)))
         if d.index in cross:
             extra["colmap_check"] = cross[d.index]
-        frames.append(_frame_entry(d, r, extra))
+        frames.append(_frame_entry(d, r, extra, cfg.select, med_blur))
     kept = [f for f in frames if f["kept"]]
     rms = [f["rms_px"] for f in kept if f["rms_px"] is not None and f["pose_method"] == "board"]
     return {
@@ -446,6 +454,10 @@ def _report(cfg, src, spec, dets, reasons, hint, K, dist, calib, method_of, colm
         "metric": bool(metric),
         "world": "board frame (mm)" if metric else "COLMAP frame, arbitrary scale (no usable board): poses are up to scale",
         "colmap": colmap_info,
+        "keep_rule": {"max_rot_err_deg": cfg.select.max_rot_err_deg, "max_trans_err_mm": cfg.select.max_trans_err_mm,
+                      "n_sigma": cfg.select.n_sigma, "max_rms_px": cfg.select.max_rms_px,
+                      "rule": "kept when n_sigma x the pose's predicted RMS error (PnP covariance at the pooled "
+                              "image noise) is within both bounds"},
         "summary": {"frames": len(dets), "kept": len(kept),
                     "dropped": dict(Counter(f["reason"] for f in frames if not f["kept"])),
                     "corners_found": int(sum(d.n_corners for d in dets)),

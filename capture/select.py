@@ -10,7 +10,8 @@ Every frame gets either ``None`` (kept) or one reason string:
 ``pnp_failed``         no pose puts the board in front of the camera
 ``high_rms``           the pose's reprojection RMS exceeds ``max_rms_px``
 ``blur``               the Laplacian variance is below ``blur_rel`` x the capture's median
-``pose_uncertain``     the pose's 1-sigma rotation uncertainty exceeds ``max_rot_std_deg``
+``pose_uncertain``     the pose's predicted error (``n_sigma`` x its predicted RMS error) exceeds
+                       ``max_rot_err_deg`` or ``max_trans_err_mm``
 ``duplicate``          within ``dup_deg`` and ``dup_mm`` of an earlier kept frame
 ``not_selected``       more frames than ``max_frames``: left out by the view-sphere coverage
 =====================  ==========================================================================
@@ -29,11 +30,20 @@ from .detect import FrameDetection
 
 @dataclass(frozen=True)
 class SelectConfig:
-    """Frame selection thresholds (see the module docstring)."""
+    """Frame selection thresholds (see the module docstring).
+
+    The keep rule rests on each pose's predicted accuracy (:func:`nerfpose.capture.detect.predict_pose_errors`:
+    the PnP covariance at the capture's image noise): a frame is kept when ``n_sigma`` x its predicted
+    RMS rotation / translation error is within ``max_rot_err_deg`` / ``max_trans_err_mm``, however
+    many corners gave it. The bounds are what the later stages need of a pose (0.5 deg is the
+    worst-kept-frame goal of the capture benchmark).
+    """
 
     max_rms_px: float = 1.0
     blur_rel: float = 0.35
-    max_rot_std_deg: float = 0.25
+    max_rot_err_deg: float = 0.5
+    max_trans_err_mm: float = 3.0
+    n_sigma: float = 3.0
     dup_deg: float = 1.0
     dup_mm: float = 5.0
     max_frames: int | None = None
@@ -59,9 +69,54 @@ def quality_reasons(dets: list[FrameDetection], cfg: SelectConfig) -> list[str |
             reasons[i] = "high_rms"
         elif med_blur > 0 and d.blur < cfg.blur_rel * med_blur:
             reasons[i] = "blur"
-        elif d.rot_std_deg is not None and d.rot_std_deg > cfg.max_rot_std_deg:
+        elif not pose_within_bounds(d, cfg):
             reasons[i] = "pose_uncertain"
     return reasons
+
+
+def predicted_errors(d: FrameDetection, cfg: SelectConfig) -> tuple[float | None, float | None]:
+    """(rotation deg, translation mm) error bound predicted for a pose: ``n_sigma`` x its RMS error."""
+    rot = None if d.rot_std_deg is None else cfg.n_sigma * d.rot_std_deg
+    tr = None if d.trans_std_mm is None else cfg.n_sigma * d.trans_std_mm
+    return rot, tr
+
+
+def pose_within_bounds(d: FrameDetection, cfg: SelectConfig) -> bool:
+    rot, tr = predicted_errors(d, cfg)
+    return (rot is None or rot <= cfg.max_rot_err_deg) and (tr is None or tr <= cfg.max_trans_err_mm)
+
+
+def why_dropped(d: FrameDetection, reason: str | None, cfg: SelectConfig, med_blur: float | None = None) -> str | None:
+    """One sentence for the report: why this frame was dropped (None when kept)."""
+    if reason is None:
+        return None
+    seen = f"{d.n_markers} markers, {d.n_corners} ChArUco corners ({d.n_recovered} recovered by the board fit)"
+    rot, tr = predicted_errors(d, cfg)
+    if reason == "pose_uncertain":
+        how = "ChArUco corners" if d.method == "charuco" else "marker corners"
+        return (f"predicted error {rot:.3f} deg / {tr:.2f} mm ({cfg.n_sigma:g} sigma, image noise "
+                f"{d.noise_px:.3f} px, {d.n_points} {how}) exceeds the bound {cfg.max_rot_err_deg:g} deg / "
+                f"{cfg.max_trans_err_mm:g} mm; {seen}")
+    if reason == "high_rms":
+        return f"reprojection RMS {d.rms_px:.3f} px > {cfg.max_rms_px:g} px: the points do not fit one board pose; {seen}"
+    if reason == "blur":
+        ref = "" if med_blur is None else f" < {cfg.blur_rel:g} x the capture's median {med_blur:.1f}"
+        return f"blurred: Laplacian variance {d.blur:.1f}{ref}"
+    if reason == "duplicate":
+        return f"within {cfg.dup_deg:g} deg and {cfg.dup_mm:g} mm of an earlier kept frame"
+    if reason == "not_selected":
+        return "more frames than --max-frames: left out by the view-sphere coverage"
+    if reason == "unreadable":
+        return "the image could not be decoded"
+    if reason == "no_board":
+        return "no marker of the board's dictionary was found"
+    if reason == "too_few_corners":
+        return f"too few points for a pose: {seen}"
+    if reason == "degenerate_corners":
+        return f"the points found lie nearly on a line: {seen}"
+    if reason == "pnp_failed":
+        return f"no pose puts the board in front of the camera: {seen}"
+    return f"{reason}: {seen}"
 
 
 def drop_duplicates(cam_from_board: np.ndarray, dup_deg: float, dup_mm: float) -> np.ndarray:

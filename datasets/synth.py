@@ -67,7 +67,7 @@ from nerfpose.geometry import look_at, make_T
 
 log = logging.getLogger(__name__)
 
-TRAJECTORIES = ("hemisphere", "turntable", "handheld")
+TRAJECTORIES = ("hemisphere", "turntable", "handheld", "handheld_far")
 SCENE_ID = 1
 OBJ_ID = 1
 VISIB_DELTA_MM = 15.0
@@ -85,7 +85,9 @@ class SynthConfig:
         mesh_units: the mesh file's unit (``mm``, ``cm``, ``m``).
         mesh_up: the mesh file's axis pointing up when the object rests on the board (``+z`` ...).
         frames: capture (train) frames. test_frames: held-out test views.
-        trajectory: ``hemisphere`` | ``turntable`` | ``handheld`` (the capture's camera path).
+        trajectory: ``hemisphere`` | ``turntable`` | ``handheld`` | ``handheld_far`` (the capture's camera
+            path; ``handheld_far``: held farther and lower, the whole board in view with small, strongly
+            foreshortened markers, see :func:`handheld_far_trajectory`).
         width, height: image size (px).
         board: the board (default ``BoardSpec()``: 7x5 squares of 40 mm, 20 mm markers, DICT_6X6_250).
         occluders: random textured boxes/cylinders per test view (between camera and object, or beside).
@@ -243,9 +245,83 @@ def base_distance(obj: SynthObject, board: BoardSpec, cfg: SynthConfig) -> float
     return max(2.6 * diam * 0.9 / cfg.focal, 0.95 * np.hypot(bw, bh) * 0.9 / cfg.focal, 150.0)
 
 
-def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator) -> np.ndarray:
-    """(n, 4, 4) ``cam_from_world`` of a capture path around ``target`` (world, mm)."""
+def handheld_far_trajectory(n: int, board: BoardSpec, K: np.ndarray, size: tuple[int, int],
+                            rng: np.random.Generator) -> np.ndarray:
+    """(n, 4, 4) ``cam_from_world`` of a hand-held walk part way round the board, held low and far.
+
+    The camera aims near the board centre from 20-48 deg above the table (strong foreshortening), at the
+    distance where the pattern's image spans 40-65 % of the image's limiting side (about 12-25 px
+    markers, half that across the foreshortened direction, at 640x480 and the default board; the same
+    framing at other sizes), with a person's hand on it: a slow sway of the position (~15 mm) and the
+    distance, a rolling wrist (~10 deg) and a per-frame tremor (1.5 mm, 0.3 deg). Every frame keeps the
+    whole pattern inside the image with a margin of 4 % of the width (the camera backs off until it does).
+
+    Args:
+        board: the board (its pattern's outline is framed); K: (3, 3) pinhole intrinsics; size: (W, H) px.
+    """
+    from nerfpose.geometry import axis_angle_to_R
+
+    W, H = size
     s = np.linspace(0, 1, n) if n > 1 else np.zeros(1)
+    bw, bh = board.size_mm
+    outline = np.array([[0.0, 0.0, 0.0], [bw, 0.0, 0.0], [bw, bh, 0.0], [0.0, bh, 0.0]])
+    centre = board.centre_mm
+    az = rng.uniform(0, 2 * np.pi) + 1.4 * np.pi * (s + 0.04 * _smooth(rng, n, cycles=(2, 6)))
+    el = np.radians(34 + 14 * _smooth(rng, n, cycles=(1, 3)))
+    fill = 0.525 + 0.125 * _smooth(rng, n, cycles=(1, 4))
+    roll = np.radians(10.0) * _smooth(rng, n, cycles=(1, 4))
+    aim = centre + np.stack([0.06 * bw * _smooth(rng, n, cycles=(1, 3)), 0.06 * bh * _smooth(rng, n, cycles=(1, 3)),
+                             np.zeros(n)], -1)
+    sway = 15.0 * np.stack([_smooth(rng, n, cycles=(1, 5)) for _ in range(3)], -1)
+    tremor_t = rng.normal(0, 1.5, (n, 3))
+    tremor_r = np.radians(0.3) * rng.normal(size=(n, 3))
+    margin = 0.04 * W
+    out = []
+
+    def extent(T):
+        p = outline @ T[:3, :3].T + T[:3, 3]
+        if np.any(p[:, 2] <= 1.0):
+            return None
+        uv = (p @ K.T)[:, :2] / (p @ K.T)[:, 2:3]
+        return uv
+
+    for i in range(n):
+        def pose(d, i=i):
+            T = _cam_pose(aim[i], az[i], el[i], d, roll[i])
+            T[:3, 3] -= T[:3, :3] @ (sway[i] + tremor_t[i])
+            T[:3, :] = axis_angle_to_R(tremor_r[i], float(np.linalg.norm(tremor_r[i]))) @ T[:3, :] \
+                if np.linalg.norm(tremor_r[i]) > 0 else T[:3, :]
+            return T
+
+        d = float(np.hypot(bw, bh)) * K[0, 0] / min(W, H)
+        for _ in range(3):  # the pattern's image spans `fill` of the limiting side (1/d scaling, refined)
+            uv = extent(pose(d))
+            if uv is None:
+                d *= 1.5
+                continue
+            span = max((uv[:, 0].max() - uv[:, 0].min()) / W, (uv[:, 1].max() - uv[:, 1].min()) / H)
+            d *= span / fill[i]
+        for _ in range(60):  # then back off until the whole pattern is inside, with the margin
+            uv = extent(pose(d))
+            if uv is not None and uv.min() >= margin and uv[:, 0].max() <= W - 1 - margin \
+                    and uv[:, 1].max() <= H - 1 - margin:
+                break
+            d *= 1.04
+        out.append(pose(d))
+    return np.stack(out)
+
+
+def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator,
+                    board: BoardSpec | None = None, K: np.ndarray | None = None,
+                    size: tuple[int, int] | None = None) -> np.ndarray:
+    """(n, 4, 4) ``cam_from_world`` of a capture path around ``target`` (world, mm).
+
+    ``board``, ``K`` and ``size`` (W, H) are needed by ``handheld_far`` only (it frames the board)."""
+    s = np.linspace(0, 1, n) if n > 1 else np.zeros(1)
+    if kind == "handheld_far":
+        if board is None or K is None or size is None:
+            raise InputError("trajectory handheld_far needs the board, K and the image size", field="trajectory")
+        return handheld_far_trajectory(n, board, K, size, rng)
     if kind == "hemisphere":
         az0 = rng.uniform(0, 2 * np.pi)
         az = az0 + 2 * 2 * np.pi * s + 0.05 * _smooth(rng, n)
@@ -573,7 +649,8 @@ class _Generator:
         self.light_rng_seed = [cfg.seed, 98]
         self.poses = {
             "train": make_trajectory(cfg.trajectory, cfg.frames, self.centre_w, self.d0,
-                                     np.random.default_rng([cfg.seed, 1])),
+                                     np.random.default_rng([cfg.seed, 1]), board=self.board, K=self.K,
+                                     size=(self.W, self.H)),
             "test": make_test_views(cfg.trajectory, cfg.test_frames, self.centre_w, self.d0,
                                     np.random.default_rng([cfg.seed, 2])),
         }

@@ -33,8 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="axis of a mesh file that points up when it rests on the board (default +z)")
     parser.add_argument("--frames", type=int, default=150, help="capture frames (default 150)")
     parser.add_argument("--test-frames", type=int, default=50, help="held-out test views (default 50)")
-    parser.add_argument("--trajectory", default="hemisphere", choices=("hemisphere", "turntable", "handheld"),
-                        help="camera path of the capture (default hemisphere)")
+    parser.add_argument("--trajectory", default="hemisphere", choices=("hemisphere", "turntable", "handheld", "handheld_far"),
+                        help="camera path of the capture (default hemisphere; handheld_far: held low and far, "
+                             "the whole board in view with small, foreshortened markers)")
     parser.add_argument("--size", type=_size, default=(640, 480), help="image size WxH (default 640x480)")
     parser.add_argument("--board", default=None, help="board.yaml (default: 7x5 ChArUco, 40 mm squares, DICT_6X6_250)")
     parser.add_argument("--occluders", type=int, default=2, help="occluders per test view (default 2)")

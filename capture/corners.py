@@ -132,7 +132,16 @@ def fit_corners(gray: np.ndarray, init_px: np.ndarray, jac: np.ndarray, square_m
         return out
     r = half * square_mm
     ext = np.abs(jac).sum(2) * r  # (N, 2) half-extent of the window's box in px
-    R = int(np.clip(np.ceil(ext.max()) + 1, 2, max_window // 2))
+    Ri = np.clip(np.ceil(ext.max(1)) + 1, 2, max_window // 2).astype(int)
+    bucket = -(-Ri // 3)  # corners with windows of similar size are fitted together (padding costs)
+    if len(np.unique(bucket)) > 1:
+        for b_ in np.unique(bucket):
+            k = np.flatnonzero(bucket == b_)
+            sub = fit_corners(gray, init_px[k], jac[k], square_mm, half, iters, max_window)
+            for key in out:
+                out[key][k] = sub[key]
+        return out
+    R = int(Ri.max())
     offs = np.arange(-R, R + 1)
     oy, ox = np.meshgrid(offs, offs, indexing="ij")
     base = np.round(init_px).astype(int)
@@ -145,7 +154,7 @@ def fit_corners(gray: np.ndarray, init_px: np.ndarray, jac: np.ndarray, square_m
     except np.linalg.LinAlgError:
         return out
     d0 = np.stack([X - init_px[:, None, 0], Y - init_px[:, None, 1]], -1)
-    b_mm = np.einsum("nij,npj->npi", Jinv, d0)
+    b_mm = d0 @ Jinv.transpose(0, 2, 1)
     w = inside & np.all(np.abs(b_mm) <= r, axis=-1)
     w = w.astype(np.float64)
     npx = w.sum(1)
@@ -199,9 +208,10 @@ def fit_corners(gray: np.ndarray, init_px: np.ndarray, jac: np.ndarray, square_m
         J[..., 5] = T1 * T2
         J[..., 6] = -b * (dT1 * u1 * T2 + T1 * dT2 * u2) / sc
         J *= w[..., None]
-        A = np.einsum("npi,npj->nij", J, J)
-        gvec = np.einsum("npi,np->ni", J, r0)
-        D = np.einsum("nii->ni", A) + 1e-12
+        Jt = J.transpose(0, 2, 1)
+        A = Jt @ J  # (N, 7, 7) batched normal equations (matmul: far faster than einsum here)
+        gvec = (Jt @ r0[..., None])[..., 0]
+        D = np.diagonal(A, axis1=1, axis2=2) + 1e-12
         step = np.linalg.solve(A + lam[:, None, None] * D[:, :, None] * np.eye(7)[None], -gvec[..., None])[..., 0]
         step[:, :2] = np.clip(step[:, :2], -1.0, 1.0)
         xn = x + step

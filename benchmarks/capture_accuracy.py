@@ -1,6 +1,6 @@
 """Capture accuracy on ``nerfpose synth`` captures: board poses, self-calibration and COLMAP vs GT.
 
-Usage: python benchmarks/capture_accuracy.py [--seeds 0 1 2] [--objects blob box cylinder]
+Usage: python benchmarks/capture_accuracy.py [--presets] [--seeds 0 1 2] [--objects blob box cylinder]
                                              [--distortion off on] [--frames 150] [--colmap-frames 20]
                                              [--work DIR]
 
@@ -16,6 +16,14 @@ with another dictionary) -> relative rotation error over all pairs after similar
 usable -> metric scale error (camera-distance ratios).
 
 Captures already in ``--work`` are reused (synthesis takes 30-60 s per capture on one core).
+
+``--presets``: instead, the trajectory presets at both image sizes (issue 30): ``handheld_far`` (24
+frames: small, foreshortened markers, the whole board in view) and the default ``hemisphere`` (30
+frames), at 640x480 and 1280x720, for the TUNING captures (the settings were chosen on these) and
+the HELD_OUT ones (other objects and seeds, not looked at while choosing). Per capture: frames with
+the whole board in view and how many of them were kept, rotation / translation error of the kept
+frames (median, max), ChArUco corners per frame (recovered ones among them) and the drop reasons;
+recorded in benchmarks/RESULTS.md ("capture presets").
 """
 
 from __future__ import annotations
@@ -76,6 +84,85 @@ def colmap_figures(root: Path, work: Path) -> None:
               + f"({dt:.0f} s)")
 
 
+# (object, seed): the settings of issue 30 (corner fit, keep rule) were chosen on TUNING only
+TUNING = [("blob", 0), ("box", 1)]
+HELD_OUT = [("cylinder", 5), ("dark", 6)]
+PRESETS = [("handheld_far", 24), ("hemisphere", 30)]
+SIZES = [(640, 480), (1280, 720)]
+
+
+def board_in_view(gt_scene: Path, cap: Path) -> dict[int, bool]:
+    """Per frame: do all four outer corners of the board's pattern project inside the image (GT pose)?"""
+    spec = load_board(cap / "board.yaml")
+    cam = json.loads((cap / "camera.json").read_text())
+    K = np.array(cam["cam_K"]).reshape(3, 3)
+    W, H = cam["width"], cam["height"]
+    bw, bh = spec.size_mm
+    outline = np.array([[0, 0, 0], [bw, 0, 0], [bw, bh, 0], [0, bh, 0.0]])
+    out = {}
+    for i, c in load_scene_camera(gt_scene / "scene_camera.json").items():
+        q = (outline @ c.R_w2c.T + c.t_w2c) @ K.T
+        uv = q[:, :2] / q[:, 2:]
+        out[i] = bool(uv.min() >= 0 and uv[:, 0].max() <= W - 1 and uv[:, 1].max() <= H - 1)
+    return out
+
+
+def preset_figures(work: Path) -> None:
+    """The issue-30 table: presets x sizes x (tuning, held-out) captures."""
+    from collections import Counter
+
+    from results import record
+
+    rows = []
+    agg = {"tuning": [], "held-out": []}
+    for split, sets in (("tuning", TUNING), ("held-out", HELD_OUT)):
+        for obj, seed in sets:
+            for traj, frames in PRESETS:
+                for W, H in SIZES:
+                    root = work / f"{obj}_{seed}_{traj}_{W}x{H}"
+                    if not (root / "capture").exists():
+                        make_capture(root, SynthConfig(object=obj, frames=frames, test_frames=0, seed=seed,
+                                                       trajectory=traj, width=W, height=H))
+                    cap = root / "capture"
+                    gts = root / "gt" / "train" / "000001"
+                    t0 = time.perf_counter()
+                    rep = run_capture(CaptureConfig(input=cap / "frames", out=root / "scene", board=cap / "board.yaml",
+                                                    camera=cap / "camera.json"))
+                    dt = time.perf_counter() - t0
+                    rot, tr, n = pose_errors(root / "scene", gts)
+                    sc = load_scene_camera(root / "scene" / "scene_camera.json")
+                    inview = board_in_view(gts, cap)
+                    n_in = sum(inview.values())
+                    kept_in = sum(1 for i in sc if inview.get(i))
+                    fr = rep["frames"]
+                    nc = np.mean([f["n_corners"] for f in fr])
+                    nrec = np.mean([f["n_recovered"] for f in fr])
+                    drops = dict(Counter(f["reason"] for f in fr if not f["kept"]))
+                    agg[split].append((rot, tr, n_in, kept_in))
+                    rows.append(f"| {split} | {obj} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
+                                f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | "
+                                f"{nc:.1f} ({nrec:.1f}) | {drops or '-'} | {dt:.0f} |")
+                    print(rows[-1], flush=True)
+    lines = ["| set | object | trajectory | size | whole-board frames kept | all kept | rot med deg | rot max deg "
+             "| tr med mm | tr max mm | corners/frame (recovered) | dropped | s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""]
+    for split, a in agg.items():
+        if not a:
+            continue
+        r = np.concatenate([x[0] for x in a])
+        t = np.concatenate([x[1] for x in a])
+        n_in = sum(x[2] for x in a)
+        k_in = sum(x[3] for x in a)
+        lines.append(f"- {split}: whole-board frames kept {k_in}/{n_in} ({100 * k_in / max(n_in, 1):.1f} %, goal >= 95 %), "
+                     f"rotation median {np.median(r):.4f} deg (<= 0.05), translation median {np.median(t):.3f} mm "
+                     f"(<= 0.3), worst kept {r.max():.3f} deg (<= 0.5)")
+    lines.append(f"- tuning = {TUNING}, held-out = {HELD_OUT} (object, seed); known intrinsics; times under load "
+                 "(2 shared cores)")
+    body = "\n".join(lines)
+    print(body)
+    record("capture presets", body)
+
+
 def calib_errors(K: np.ndarray, Kg: np.ndarray) -> tuple[float, float, np.ndarray]:
     """(worst focal error %, worst principal point error px, (dcx, dcy) px) of K against the true Kg."""
     fe = 100 * max(abs(K[0, 0] / Kg[0, 0] - 1), abs(K[1, 1] / Kg[1, 1] - 1))
@@ -91,9 +178,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=SynthConfig.frames, help="frames per capture (synth default)")
     ap.add_argument("--colmap-frames", type=int, default=20)
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--presets", action="store_true", help="the trajectory-preset table (see above) instead")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="capture_bench_"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.presets:
+        preset_figures(work)
+        return
     all_rot, all_tr, worst = [], [], 0.0
     f_err, pp_err, rows = [], [], []
     hdr = (f"{'object':9s} {'seed':>4s} {'dist':>4s} {'kept':>7s} | {'rot med':>8s} {'rot max':>8s} {'tr med':>7s} "

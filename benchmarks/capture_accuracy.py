@@ -84,9 +84,13 @@ def colmap_figures(root: Path, work: Path) -> None:
               + f"({dt:.0f} s)")
 
 
-# (object, seed): the settings of issue 30 (corner fit, keep rule) were chosen on TUNING only
-TUNING = [("blob", 0), ("box", 1)]
-HELD_OUT = [("cylinder", 5), ("dark", 6)]
+# (object, seed): the settings of issue 30 (corner fit, keep rule, 2x re-detection) were chosen on TUNING
+# only. cylinder s5 and dark s6 were the first held-out set; the 2x re-detection of small markers was
+# added after looking at its two dropped frames, so they are tuning data now and the held-out set is
+# new (thin s7 and the real fuze-bottle mesh of ../shared/data, 0.215 m tall, s8).
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+TUNING = [("blob", 0), ("box", 1), ("cylinder", 5), ("dark", 6)]
+HELD_OUT = [("thin", 7), ("pyrender_fuze_bottle/fuze.obj", 8)]
 PRESETS = [("handheld_far", 24), ("hemisphere", 30)]
 SIZES = [(640, 480), (1280, 720)]
 
@@ -117,12 +121,18 @@ def preset_figures(work: Path) -> None:
     agg = {"tuning": [], "held-out": []}
     for split, sets in (("tuning", TUNING), ("held-out", HELD_OUT)):
         for obj, seed in sets:
+            mesh = obj.endswith((".obj", ".ply"))
+            if mesh and not (SHARED / obj).is_file():
+                print(f"skipped {obj}: {SHARED / obj} not present")
+                continue
+            name = Path(obj).stem if mesh else obj
             for traj, frames in PRESETS:
                 for W, H in SIZES:
-                    root = work / f"{obj}_{seed}_{traj}_{W}x{H}"
+                    root = work / f"{name}_{seed}_{traj}_{W}x{H}"
                     if not (root / "capture").exists():
-                        make_capture(root, SynthConfig(object=obj, frames=frames, test_frames=0, seed=seed,
-                                                       trajectory=traj, width=W, height=H))
+                        make_capture(root, SynthConfig(object=str(SHARED / obj) if mesh else obj,
+                                                       mesh_units="m" if mesh else "mm", frames=frames,
+                                                       test_frames=0, seed=seed, trajectory=traj, width=W, height=H))
                     cap = root / "capture"
                     gts = root / "gt" / "train" / "000001"
                     t0 = time.perf_counter()
@@ -139,7 +149,7 @@ def preset_figures(work: Path) -> None:
                     nrec = np.mean([f["n_recovered"] for f in fr])
                     drops = dict(Counter(f["reason"] for f in fr if not f["kept"]))
                     agg[split].append((rot, tr, n_in, kept_in))
-                    rows.append(f"| {split} | {obj} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
+                    rows.append(f"| {split} | {name} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
                                 f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | "
                                 f"{nc:.1f} ({nrec:.1f}) | {drops or '-'} | {dt:.0f} |")
                     print(rows[-1], flush=True)
@@ -156,8 +166,9 @@ def preset_figures(work: Path) -> None:
         lines.append(f"- {split}: whole-board frames kept {k_in}/{n_in} ({100 * k_in / max(n_in, 1):.1f} %, goal >= 95 %), "
                      f"rotation median {np.median(r):.4f} deg (<= 0.05), translation median {np.median(t):.3f} mm "
                      f"(<= 0.3), worst kept {r.max():.3f} deg (<= 0.5)")
-    lines.append(f"- tuning = {TUNING}, held-out = {HELD_OUT} (object, seed); known intrinsics; times under load "
-                 "(2 shared cores)")
+    lines.append(f"- tuning = {TUNING}, held-out = {HELD_OUT} (object, seed; the mesh under ../shared/data); "
+                 "cylinder s5 / dark s6 were held out first and are tuning since the 2x re-detection was added "
+                 "after looking at them; known intrinsics; seconds = capture only, under load (2 shared cores)")
     body = "\n".join(lines)
     print(body)
     record("capture presets", body)

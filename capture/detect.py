@@ -48,6 +48,9 @@ class DetectorConfig:
             homographies from the points found) and keep those whose fit is a clean corner of the
             expected colours, contrast and directions.
         corner_half: the corner-fit window, as a fraction of the square on each side of the corner.
+        upscale_below_px: when the markers found are smaller than this (median shortest side, px) or
+            fewer than 4, OpenCV's detection runs again on the image upscaled 2x (bicubic) and the
+            result with more markers (then more corners) is kept (0: never).
         fit_below_px: a corner OpenCV found takes the fit's position only where its clean neighbourhood
             (the marker-free quarter square, along the most foreshortened direction, in px) is under
             this: there OpenCV's ``cornerSubPix`` window (+-5 px, ``cornerRefinementWinSize``) with 3 px
@@ -65,6 +68,7 @@ class DetectorConfig:
     recover_corners: bool = True
     corner_half: float = 0.22
     fit_below_px: float = 8.0
+    upscale_below_px: float = 20.0
 
 
 @dataclass
@@ -73,7 +77,8 @@ class FrameDetection:
     ``marker_px`` (M, 4, 2) in pixels of the (distorted) input image; ``charuco_sym`` (N,) the
     point-symmetry defect of each ChArUco corner (see :func:`corner_symmetry`; high = partly hidden,
     shadowed or otherwise damaged corner). ``n_recovered``: ChArUco corners OpenCV did not report that
-    the board-guided fit added (:mod:`nerfpose.capture.corners`).
+    the board-guided fit added (:mod:`nerfpose.capture.corners`); ``upscaled``: the markers came from the
+    detection at twice the resolution (small markers, see ``DetectorConfig.upscale_below_px``).
 
     Pose fields (filled by :func:`estimate_pose`): ``cam_from_board`` (4, 4) mm or None, ``method``
     (``charuco`` | ``markers`` | None), ``rms_px`` (reprojection RMS of the points used), ``n_points``,
@@ -96,6 +101,7 @@ class FrameDetection:
     marker_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
     blur: float = 0.0
     n_recovered: int = 0
+    upscaled: bool = False
     cam_from_board: np.ndarray | None = None
     method: str | None = None
     rms_px: float | None = None
@@ -162,27 +168,46 @@ class BoardDetector:
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         h, w = gray.shape[:2]
         det = FrameDetection(index=index, name=name, width=w, height=h)
-        if self.spec.type == "charuco":
-            cc, ci, mc, mi = self._detector().detectBoard(gray)
-            if ci is not None and len(ci):
-                det.charuco_ids = np.asarray(ci).ravel().astype(int)
-                det.charuco_px = np.asarray(cc, dtype=np.float64).reshape(-1, 2)
-        else:
-            ad = self._detector()
-            mc, mi, rej = ad.detectMarkers(gray)
-            if self.config.refine_markers and mi is not None and len(mi):
-                mc, mi, rej, _ = ad.refineDetectedMarkers(gray, self._local.board, mc, mi, rej)
-        if mi is not None and len(mi):
-            ids = np.asarray(mi).ravel().astype(int)
-            keep = np.array([int(i) in self._marker_index for i in ids], bool)
-            det.marker_ids = ids[keep]
-            det.marker_px = np.asarray(mc, dtype=np.float64).reshape(-1, 4, 2)[keep]
+        ids_c, px_c, ids_m, px_m = self._detect_cv(gray, 1)
+        side = _median_side(px_m)
+        if self.config.upscale_below_px > 0 and (len(ids_m) < 4 or side < self.config.upscale_below_px):
+            # markers this small are near the limit of OpenCV's contour finding and bit sampling (a
+            # change of grey rounding flips them): look again at twice the resolution, keep the better
+            up = self._detect_cv(gray, 2)
+            if (len(up[2]), len(up[0])) > (len(ids_m), len(ids_c)):
+                ids_c, px_c, ids_m, px_m = up
+                det.upscaled = True
+        det.charuco_ids, det.charuco_px, det.marker_ids, det.marker_px = ids_c, px_c, ids_m, px_m
         if self.spec.type == "charuco" and self.config.corner_fit and (det.n_markers or det.n_corners):
             self._fit_corners(gray, det)
         if det.n_corners:
             det.charuco_sym = corner_symmetry(gray, det.charuco_px)
         det.blur = blur_measure(gray, _points_of(det))
         return det
+
+    def _detect_cv(self, gray: np.ndarray, scale: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """OpenCV's detection on ``gray`` resized by ``scale`` (bicubic), in the input's pixels:
+        (ChArUco ids (N,), corners (N, 2), marker ids (M,), marker corners (M, 4, 2)), board markers only."""
+        cv2 = self._cv2
+        g = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+        ids_c, px_c = np.zeros(0, int), np.zeros((0, 2))
+        if self.spec.type == "charuco":
+            cc, ci, mc, mi = self._detector().detectBoard(g)
+            if ci is not None and len(ci):
+                ids_c = np.asarray(ci).ravel().astype(int)
+                px_c = (np.asarray(cc, dtype=np.float64).reshape(-1, 2) + 0.5) / scale - 0.5
+        else:
+            ad = self._detector()
+            mc, mi, rej = ad.detectMarkers(g)
+            if self.config.refine_markers and mi is not None and len(mi):
+                mc, mi, rej, _ = ad.refineDetectedMarkers(g, self._local.board, mc, mi, rej)
+        ids_m, px_m = np.zeros(0, int), np.zeros((0, 4, 2))
+        if mi is not None and len(mi):
+            ids = np.asarray(mi).ravel().astype(int)
+            keep = np.array([int(i) in self._marker_index for i in ids], bool)
+            ids_m = ids[keep]
+            px_m = (np.asarray(mc, dtype=np.float64).reshape(-1, 4, 2)[keep] + 0.5) / scale - 0.5
+        return ids_c, px_c, ids_m, px_m
 
     def _fit_corners(self, gray: np.ndarray, det: FrameDetection) -> None:
         """Refit the found ChArUco corners (and, with ``recover_corners``, add the missed ones) in place.
@@ -309,6 +334,14 @@ def symmetry_inliers(syms: list[np.ndarray], z: float = 3.0) -> tuple[list[np.nd
     mad = 1.4826 * float(np.median(np.abs(allv - med)))
     thr = med + z * max(mad, 0.1 * med)
     return [s <= thr for s in syms], thr
+
+
+def _median_side(marker_px: np.ndarray) -> float:
+    """Median over markers (M, 4, 2) of their shortest side (px); 0 when there is none."""
+    if len(marker_px) == 0:
+        return 0.0
+    sides = np.linalg.norm(marker_px - np.roll(marker_px, 1, axis=1), axis=2)
+    return float(np.median(sides.min(1)))
 
 
 def _points_of(det: FrameDetection) -> np.ndarray:

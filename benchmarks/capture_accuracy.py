@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -88,7 +89,7 @@ def colmap_figures(root: Path, work: Path) -> None:
 # only. cylinder s5 and dark s6 were the first held-out set; the 2x re-detection of small markers was
 # added after looking at its two dropped frames, so they are tuning data now and the held-out set is
 # new (thin s7 and the real fuze-bottle mesh of ../shared/data, 0.215 m tall, s8).
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SHARED = Path(os.environ.get("NERFPOSE_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 TUNING = [("blob", 0), ("box", 1), ("cylinder", 5), ("dark", 6)]
 HELD_OUT = [("thin", 7), ("pyrender_fuze_bottle/fuze.obj", 8)]
 PRESETS = [("handheld_far", 24), ("hemisphere", 30)]

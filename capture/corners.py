@@ -224,6 +224,9 @@ def fit_corners(gray: np.ndarray, init_px: np.ndarray, jac: np.ndarray, square_m
         cost = np.where(better, cn, cost)
         _, aux = terms(x)
         lam = np.where(better, lam * 0.3, lam * 10.0)
+        # done when every corner has settled (a step under 1e-4 px) or stalled (damping beyond use)
+        if np.all((better & (np.abs(step[:, :2]).max(1) < 1e-4)) | (~better & (lam > 1e3))):
+            break
     b = x[:, 5]
     rms = np.sqrt(cost / np.maximum(npx - 7, 1)) / np.maximum(np.abs(b), 1e-9)
     ang = np.degrees(np.maximum(np.abs(np.angle(np.exp(1j * (x[:, 2] - t1)))),

@@ -149,14 +149,19 @@ def preset_figures(work: Path) -> None:
                     nc = np.mean([f["n_corners"] for f in fr])
                     nrec = np.mean([f["n_recovered"] for f in fr])
                     drops = dict(Counter(f["reason"] for f in fr if not f["kept"]))
-                    agg[split].append((rot, tr, n_in, kept_in))
+                    # the keep rule's prediction against the truth: measured error / predicted RMS error
+                    gt = load_scene_camera(gts / "scene_camera.json")
+                    pred = {f["index"]: f["rot_std_deg"] for f in fr if f["kept"] and f["rot_std_deg"]}
+                    ratio = np.array([rotation_angle_deg(sc[i].R_w2c, gt[i].R_w2c) / pred[i] for i in sc if i in pred])
+                    agg[split].append((rot, tr, n_in, kept_in, ratio))
                     rows.append(f"| {split} | {name} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
                                 f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | "
-                                f"{nc:.1f} ({nrec:.1f}) | {drops or '-'} | {dt:.0f} |")
+                                f"{nc:.1f} ({nrec:.1f}) | {np.median(ratio):.2f} / {ratio.max():.2f} | {drops or '-'} | "
+                                f"{dt:.0f} |")
                     print(rows[-1], flush=True)
     lines = ["| set | object | trajectory | size | whole-board frames kept | all kept | rot med deg | rot max deg "
-             "| tr med mm | tr max mm | corners/frame (recovered) | dropped | s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""]
+             "| tr med mm | tr max mm | corners/frame (recovered) | rot err / predicted RMS (med / max) | dropped | s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""]
     for split, a in agg.items():
         if not a:
             continue
@@ -164,9 +169,12 @@ def preset_figures(work: Path) -> None:
         t = np.concatenate([x[1] for x in a])
         n_in = sum(x[2] for x in a)
         k_in = sum(x[3] for x in a)
+        q = np.concatenate([x[4] for x in a])
         lines.append(f"- {split}: whole-board frames kept {k_in}/{n_in} ({100 * k_in / max(n_in, 1):.1f} %, goal >= 95 %), "
                      f"rotation median {np.median(r):.4f} deg (<= 0.05), translation median {np.median(t):.3f} mm "
-                     f"(<= 0.3), worst kept {r.max():.3f} deg (<= 0.5)")
+                     f"(<= 0.3), worst kept {r.max():.3f} deg (<= 0.5); rotation error / predicted RMS error: median "
+                     f"{np.median(q):.2f}, 99th percentile {np.percentile(q, 99):.2f}, max {q.max():.2f} (the keep rule "
+                     "bounds 3x the predicted RMS)")
     lines.append(f"- tuning = {TUNING}, held-out = {HELD_OUT} (object, seed; the mesh under ../shared/data); "
                  "cylinder s5 / dark s6 were held out first and are tuning since the 2x re-detection was added "
                  "after looking at them; known intrinsics; seconds = capture only, under load (2 shared cores)")

@@ -132,3 +132,23 @@ def test_recovery_leaves_hidden_corners_out():
         p = estimate_pose(d, det, K, None)
         assert rotation_angle_deg(p.cam_from_board[:3, :3], T[:3, :3]) < 0.1
     assert n_rec >= 20  # the occluder hides the markers beside many corners: OpenCV drops those
+
+
+def test_small_markers_are_detected_again_at_twice_the_resolution():
+    # markers of ~10 px (20 mm at 1.1-1.2 m, f 576 px): OpenCV at 1x finds almost none
+    K = K_from_params(576.0, 577.0, 326.0, 235.0)
+    det = BoardDetector(SPEC)
+    once = BoardDetector(SPEC, DetectorConfig(upscale_below_px=0))
+    for d in (1100.0, 1200.0):
+        el = np.radians(50)
+        eye = SPEC.centre_mm + d * np.array([np.cos(el), 0.3, -np.sin(el)])
+        T = look_at(eye, SPEC.centre_mm, up=np.array([0.0, 0.0, -1.0]))
+        im = render_board(SPEC, K, T, 640, 480, px_per_mm=6.0, noise_sigma=1.0, seed=1)
+        a, b = det.detect(im), once.detect(im)
+        assert a.upscaled and not b.upscaled
+        assert a.n_markers >= 10 and b.n_markers <= 4 and a.n_corners >= 20
+        # the corners are in the input's pixels (the 2x coordinates mapped back)
+        uv = project_points(K, T[:3, :3], T[:3, 3], det.corner_obj[a.charuco_ids])
+        assert np.median(np.linalg.norm(uv - a.charuco_px, axis=1)) < 0.1
+        p = estimate_pose(a, det, K, None)
+        assert rotation_angle_deg(p.cam_from_board[:3, :3], T[:3, :3]) < 0.15

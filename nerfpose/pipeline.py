@@ -24,6 +24,20 @@ Config (YAML, ``yaml.safe_load``)::
     predict: {solver: nerf-pnp}
     eval: {errors: [mssd, mspd]}
 
+With ``--ray [ADDRESS]`` each object's stages run as a chain of Ray tasks (objects in parallel, one
+task per stage, each with the resources of the config's ``ray`` section), on the same records, so the
+skipping and resume are the same; a task whose worker dies is re-run by Ray (``max_retries``) and, finding
+the stage's ``.running`` marker, resumes from the stage's own checkpoint. ``out`` must then be a path
+every node mounts at the same place (NFS, Lustre): the tasks read and write only there, the driver
+only writes the report::
+
+    ray:
+      max_retries: 3                            # re-runs of a stage whose worker died
+      resources:                                # per stage (or default): num_cpus, num_gpus, memory_gb
+        reconstruct: {num_cpus: 4, num_gpus: 1} # num_gpus is dropped on a cluster without GPUs
+        train: {num_cpus: 4, num_gpus: 1}
+        default: {num_cpus: 1}
+
 A section's keys are its command's options (``max_size`` is ``--max-size``; ``true`` gives the bare
 flag, a list is joined with commas); they are checked when the file is read, with the command line
 each stage will run (an unknown option, one the pipeline sets itself, a value the command refuses:
@@ -42,6 +56,7 @@ import html
 import json
 import logging
 import os
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -83,6 +98,7 @@ class PipelineConfig:
     objects: tuple[ObjectSpec, ...]
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
     path: Path | None = None
+    ray: dict[str, Any] = field(default_factory=dict)
 
 
 def load_config(path: str | os.PathLike) -> PipelineConfig:
@@ -101,9 +117,9 @@ def load_config(path: str | os.PathLike) -> PipelineConfig:
         raise InputError("config must be a mapping", file=path)
     base = path.resolve().parent
     lines = _key_lines(text)
-    unknown = sorted(set(d) - {"out", "objects", *STAGES})
+    unknown = sorted(set(d) - {"out", "objects", "ray", *STAGES})
     if unknown:
-        raise InputError(f"unknown key(s) {unknown}; known: out, objects, {', '.join(STAGES)}", file=path,
+        raise InputError(f"unknown key(s) {unknown}; known: out, objects, ray, {', '.join(STAGES)}", file=path,
                          line=lines.get((str(unknown[0]),)), field=unknown[0])
     if "objects" not in d or not isinstance(d["objects"], list) or not d["objects"]:
         raise InputError("needs a non-empty list 'objects'", file=path, field="objects")
@@ -138,9 +154,48 @@ def load_config(path: str | os.PathLike) -> PipelineConfig:
         if not isinstance(v, dict):
             raise InputError("expected a mapping of options", file=path, field=s)
         sections[s] = v
-    cfg = PipelineConfig(out=p(d.get("out", "runs"), "out"), objects=tuple(objs), sections=sections, path=path)
+    cfg = PipelineConfig(out=p(d.get("out", "runs"), "out"), objects=tuple(objs), sections=sections, path=path,
+                         ray=_ray_section(d.get("ray"), path, lines))
     check_sections(cfg, lines)
     return cfg
+
+
+#: Ray resources of a stage task when the config's ``ray: resources:`` says nothing (num_gpus only
+#: where the cluster has GPUs).
+DEFAULT_RESOURCES: dict[str, dict[str, float]] = {
+    "reconstruct": {"num_cpus": 1, "num_gpus": 1}, "train": {"num_cpus": 1, "num_gpus": 1},
+    "default": {"num_cpus": 1}}
+_RESOURCE_KEYS = ("num_cpus", "num_gpus", "memory_gb")
+
+
+def _ray_section(v: Any, path: Path, lines: dict[tuple[str, ...], int]) -> dict[str, Any]:
+    """The checked ``ray`` section: {"max_retries": int, "resources": {stage|default: {key: float}}}."""
+    if v is None:
+        return {"max_retries": 3, "resources": {}}
+    where = {"file": path, "line": lines.get(("ray",))}
+    if not isinstance(v, dict):
+        raise InputError("expected a mapping (max_retries, resources)", field="ray", **where)
+    bad = sorted(set(v) - {"max_retries", "resources"})
+    if bad:
+        raise InputError(f"unknown key(s) {bad}; known: max_retries, resources", field=f"ray/{bad[0]}", **where)
+    retries = v.get("max_retries", 3)
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise InputError(f"must be an integer >= 0, got {retries!r}", field="ray/max_retries", **where)
+    res = v.get("resources") or {}
+    if not isinstance(res, dict):
+        raise InputError("expected a mapping of stage -> resources", field="ray/resources", **where)
+    out: dict[str, dict[str, float]] = {}
+    for st, r in res.items():
+        fld = f"ray/resources/{st}"
+        if st not in (*STAGES, "default"):
+            raise InputError(f"unknown stage '{st}'; known: {', '.join(STAGES)}, default", field=fld, **where)
+        if not isinstance(r, dict) or set(r) - set(_RESOURCE_KEYS):
+            raise InputError(f"expected a mapping with keys among {', '.join(_RESOURCE_KEYS)}", field=fld, **where)
+        for k, x in r.items():
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not x >= 0:
+                raise InputError(f"must be a number >= 0, got {x!r}", field=f"{fld}/{k}", **where)
+        out[st] = {k: float(x) for k, x in r.items()}
+    return {"max_retries": retries, "resources": out}
 
 
 def _key_lines(text: str) -> dict[tuple[str, ...], int]:
@@ -406,48 +461,200 @@ def run_stage(stage: Stage, record: Path, key: str, resume: bool, run_cli: Calla
 
 class StageFailed(RuntimeError):
     def __init__(self, stage: str, rc: int, why: str = "") -> None:
-        self.stage, self.rc = stage, rc
+        self.stage, self.rc, self.why = stage, rc, why
         super().__init__(f"stage '{stage}' failed (exit {rc}){': ' + why if why else ''}")
+
+    def __reduce__(self):  # picklable (a Ray task raises it in a worker)
+        return (StageFailed, (self.stage, self.rc, self.why))
+
+
+def stage_key(stage: Stage, section: dict, prev_key: str, cache: dict | None) -> str:
+    """The stage's content key: nerfpose version, stage name, its config section, the previous stage's
+    key and the content of its inputs (:func:`hash_paths`)."""
+    sec = json.dumps(section, sort_keys=True)
+    return hashlib.sha256(
+        f"{__version__}\0{stage.name}\0{sec}\0{prev_key}\0{hash_paths(stage.inputs, cache)}".encode()).hexdigest()
+
+
+def run_object_stage(cfg: PipelineConfig, obj: ObjectSpec, name: str, prev_key: str, cache: dict | None,
+                     run_cli: Callable[[list[str]], int], extra_argv: Callable[[Stage], list[str]] | None = None
+                     ) -> tuple[str, dict]:
+    """Run (or skip) stage ``name`` of one object; returns (its key, its report entry).
+
+    The stage's outputs are built now (after the stages before it ran). While it runs, the marker
+    ``OUT/NAME/.pipeline/STAGE.running`` holds the key, host and process id; a run that finds the
+    marker (the last one was killed) passes the stage's resume flag. ``extra_argv(stage)`` adds options
+    that change how, not what, the stage computes (threads of a Ray task).
+    """
+    st = next(s for s in build_stages(cfg, obj) if s.name == name)
+    key = stage_key(st, cfg.sections.get(name, {}), prev_key, cache)
+    if extra_argv is not None:
+        st.argv = st.argv + extra_argv(st)
+    recdir = cfg.out / obj.name / ".pipeline"
+    marker = recdir / f"{name}.running"
+    interrupted = marker.exists()
+    recdir.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps({"key": key, "host": socket.gethostname(), "pid": os.getpid()}))
+    rec = run_stage(st, recdir / f"{name}.json", key, resume=interrupted, run_cli=run_cli)
+    marker.unlink(missing_ok=True)
+    return key, {**rec, "previews": [str(q) for q in st.previews if q.exists()]}
 
 
 def run_pipeline(cfg: PipelineConfig, run_cli: Callable[[list[str]], int] | None = None,
-                 stages: tuple[str, ...] = STAGES) -> dict:
-    """Run every object's stages in order; returns the report dict (also written to OUT)."""
+                 stages: tuple[str, ...] = STAGES, ray_address: str | None = None) -> dict:
+    """Run every object's stages in order; returns the report dict (also written to OUT).
+
+    With ``ray_address`` (see :mod:`nerfpose.cluster`; ``"local"``: a local cluster) the objects run in
+    parallel as chains of Ray tasks (:func:`_run_ray`); the report is the same, plus a ``ray`` entry.
+    """
     if run_cli is None:
         from nerfpose.cli import main as run_cli
     cfg.out.mkdir(parents=True, exist_ok=True)
-    cache_path = cfg.out / ".pipeline_hash_cache.json"
-    cache = _read_json(cache_path)
-    report: dict[str, Any] = {"config": str(cfg.path), "version": __version__, "objects": {}}
     t_all = time.perf_counter()
-    try:
-        for obj in cfg.objects:
-            recdir = cfg.out / obj.name / ".pipeline"
-            prev_key = ""
-            entries = {}
-            for st in build_stages(cfg, obj):
-                if st.name not in stages:
-                    continue
-                section = json.dumps(cfg.sections.get(st.name, {}), sort_keys=True)
-                key = hashlib.sha256(
-                    f"{__version__}\0{st.name}\0{section}\0{prev_key}\0{hash_paths(st.inputs, cache)}".encode()
-                ).hexdigest()
-                record = recdir / f"{st.name}.json"
-                interrupted = (recdir / f"{st.name}.running").exists()
-                (recdir).mkdir(parents=True, exist_ok=True)
-                (recdir / f"{st.name}.running").write_text(key)
-                rec = run_stage(st, record, key, resume=interrupted, run_cli=run_cli)
-                (recdir / f"{st.name}.running").unlink(missing_ok=True)
-                entries[st.name] = {**rec, "previews": [str(p) for p in st.previews if p.exists()]}
-                prev_key = key
-                write_json(cache_path, cache)
-            report["objects"][obj.name] = entries
-    finally:
-        write_json(cache_path, cache)
+    report: dict[str, Any] = {"config": str(cfg.path), "version": __version__, "objects": {}}
+    if ray_address is not None:
+        from nerfpose.cluster import connected
+
+        with connected(ray_address) as ray:
+            failures = _run_ray(ray, cfg, run_cli, stages, report)
+    else:
+        failures = []
+        cache_path = cfg.out / ".pipeline_hash_cache.json"
+        cache = _read_json(cache_path)
+        try:
+            for obj in cfg.objects:
+                prev_key = ""
+                entries = {}
+                for st in build_stages(cfg, obj):
+                    if st.name not in stages:
+                        continue
+                    prev_key, entries[st.name] = run_object_stage(cfg, obj, st.name, prev_key, cache, run_cli)
+                    write_json(cache_path, cache)
+                report["objects"][obj.name] = entries
+        finally:
+            write_json(cache_path, cache)
     report["wall_s"] = round(time.perf_counter() - t_all, 3)
     write_json(cfg.out / "pipeline_report.json", report)
     write_text(cfg.out / "pipeline_report.html", report_html(report))
+    if failures:
+        raise failures[0]
     return report
+
+
+# --------------------------------------------------------------------------------------------------
+# Ray
+
+
+def stage_resources(cfg: PipelineConfig, stage: str, gpus: float) -> dict[str, float]:
+    """Ray options of a stage task: the config's ``ray/resources/STAGE`` (else ``default``, else
+    :data:`DEFAULT_RESOURCES`); ``num_gpus`` dropped when the cluster has no GPU (``gpus == 0``);
+    ``memory_gb`` as Ray's ``memory`` in bytes."""
+    res = cfg.ray.get("resources", {})
+    r = dict(res.get(stage) or res.get("default") or DEFAULT_RESOURCES.get(stage) or DEFAULT_RESOURCES["default"])
+    if gpus <= 0 and r.pop("num_gpus", 0):
+        log.info("%s: the cluster has no GPU: its tasks take CPUs only", stage)
+    r.setdefault("num_cpus", 1.0)
+    if "memory_gb" in r:
+        r["memory"] = int(r.pop("memory_gb") * (1 << 30))
+    return r
+
+
+def _check_feasible(ray, cfg: PipelineConfig, opts: dict[str, dict[str, float]]) -> None:
+    """Refuse a stage whose resources no node has (Ray would wait for such a node for ever)."""
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    for st, r in opts.items():
+        want = {"CPU": r.get("num_cpus", 0), "GPU": r.get("num_gpus", 0), "memory": r.get("memory", 0)}
+        if not any(all(n.get(k, 0) >= v for k, v in want.items() if v) for n in nodes):
+            raise InputError(f"no node of the Ray cluster has {({k: v for k, v in want.items() if v})} for "
+                             f"stage '{st}' (nodes: {[{k: n.get(k) for k in ('CPU', 'GPU')} for n in nodes]})",
+                             file=cfg.path, field=f"ray/resources/{st}")
+
+
+def _stage_task(cfg: PipelineConfig, obj_name: str, name: str, prev: dict | None, run_cli, token: str,
+                threads: int) -> dict:
+    """One stage of one object in a Ray worker: {"key", "entry"} (the previous task's return is ``prev``)."""
+    probe = cfg.out / ".pipeline_ray_probe"
+    try:
+        ok = probe.read_text() == token
+    except OSError:
+        ok = False
+    if not ok:
+        raise InputError(f"'out' is not shared with the node {socket.gethostname()}: it does not see {probe}",
+                         file=cfg.path, field="out", hint="put 'out' on a file system every node mounts at the same path")
+    obj = next(o for o in cfg.objects if o.name == obj_name)
+    recdir = cfg.out / obj.name / ".pipeline"
+    cache_path = recdir / "hash_cache.json"  # one per object: the objects' tasks run at once
+    cache = _read_json(cache_path)
+
+    def extra(st: Stage) -> list[str]:
+        if "threads" in cfg.sections.get(st.name, {}) or st.argv[0] not in _THREADED:
+            return []
+        return ["--threads", str(threads)]
+
+    key, entry = run_object_stage(cfg, obj, name, (prev or {}).get("key", ""), cache, run_cli, extra)
+    write_json(cache_path, cache)
+    return {"key": key, "entry": {**entry, "host": socket.gethostname()}}
+
+
+#: Commands with a --threads option: a Ray task runs them with as many threads as it holds CPUs.
+_THREADED = ("reconstruct", "train", "predict")
+
+
+def _run_ray(ray, cfg: PipelineConfig, run_cli, stages: tuple[str, ...], report: dict) -> list[StageFailed]:
+    """Submit each object's stages as a chain of tasks, wait for all; fills ``report``; returns the
+    failures (one per failed object, the others go on)."""
+    import secrets
+
+    from nerfpose.cluster import cluster_gpus
+
+    gpus = cluster_gpus(ray)
+    names = [s for s in STAGES if s in stages]
+    opts = {s: stage_resources(cfg, s, gpus) for s in names}
+    _check_feasible(ray, cfg, opts)
+    token = secrets.token_hex(16)
+    write_text(cfg.out / ".pipeline_ray_probe", token)
+    retries = int(cfg.ray.get("max_retries", 3))
+    task = ray.remote(_stage_task)
+    chains: dict[str, list[tuple[str, Any]]] = {}
+    for obj in cfg.objects:
+        prev = None
+        chains[obj.name] = []
+        for st in build_stages(cfg, obj):
+            if st.name not in stages:
+                continue
+            threads = max(1, int(opts[st.name].get("num_cpus", 1)))
+            prev = task.options(**opts[st.name], max_retries=retries, name=f"{obj.name}/{st.name}").remote(
+                cfg, obj.name, st.name, prev, run_cli, token, threads)
+            chains[obj.name].append((st.name, prev))
+    report["ray"] = {"resources": opts, "max_retries": retries,
+                     "cluster": {k: v for k, v in ray.cluster_resources().items() if k in ("CPU", "GPU")}}
+    failures: list[StageFailed] = []
+    pending = {ref: (o, n) for o, chain in chains.items() for n, ref in chain}
+    done_count = 0
+    results: dict[Any, dict] = {}
+    errors: dict[str, tuple[str, BaseException]] = {}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            o, n = pending.pop(ref)
+            done_count += 1
+            try:
+                results[ref] = ray.get(ref)
+                log.info("[%d/%d] %s/%s %s", done_count, done_count + len(pending), o, n,
+                         "up to date" if results[ref]["entry"].get("skipped") else "done")
+            except Exception as e:  # a failed stage fails the rest of its chain; the first one is reported
+                cause = getattr(e, "cause", None) or e
+                if o not in errors:
+                    errors[o] = (n, cause)
+                    log.error("%s/%s failed: %s", o, n, cause)
+    for o, chain in chains.items():
+        report["objects"][o] = {n: results[ref]["entry"] for n, ref in chain if ref in results}
+        if o in errors:
+            n, cause = errors[o]
+            report["objects"][o][n] = {"stage": n, "failed": str(cause)}
+            rc = cause.rc if isinstance(cause, StageFailed) else 2 if isinstance(cause, InputError) else 1
+            failures.append(StageFailed(n, rc, f"object '{o}': {cause}"))
+    return failures
 
 
 def report_html(report: dict) -> str:
@@ -478,6 +685,9 @@ def _fmt(v: Any) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="pipeline YAML (see `nerfpose pipeline --help` / examples/)")
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated subset of {','.join(STAGES)}")
+    from nerfpose.cluster import add_ray_argument
+
+    add_ray_argument(p, "the objects' stages")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -487,7 +697,7 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         raise InputError(f"unknown stage(s) {bad}; known: {', '.join(STAGES)}", field="--stages")
     try:
-        report = run_pipeline(cfg, stages=stages)
+        report = run_pipeline(cfg, stages=stages, ray_address=args.ray)
     except StageFailed as e:
         print(f"nerfpose pipeline: {e}")
         return e.rc if e.rc in (1, 2) else 1

@@ -42,6 +42,7 @@ import torch
 from nerfpose.atomic import atomic_open, write_text
 from nerfpose.datasets import bop_io
 from nerfpose.errors import InputError
+from nerfpose.regress import distributed
 from nerfpose.regress.data import (
     AugmentConfig,
     CropSpec,
@@ -322,14 +323,16 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         if "optimizer" not in resume_ck:
             raise InputError("no resume state beside the checkpoint", file=rs_path,
                              hint="train again without --resume")
-    device = pick_device(cfg.device)
-    threads = cfg.threads if cfg.threads > 0 else free_threads()
+    dd = distributed.from_env()  # torchrun: this rank (no-op hooks without it)
+    device = dd.device(pick_device(cfg.device))
+    dd.init(device)
+    threads = cfg.threads if cfg.threads > 0 else max(1, free_threads() // dd.world)
     if device.type == "cpu":
         torch.set_num_threads(threads)
     bf16 = use_bf16(cfg.amp, device)
     torch.manual_seed(cfg.seed)
-    g = torch.Generator().manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
+    g = torch.Generator().manual_seed(dd.seed(cfg.seed))
+    rng = np.random.default_rng(dd.seed(cfg.seed))
     spec = cfg.spec
 
     t_load = time.perf_counter()
@@ -365,6 +368,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         opt.load_state_dict(resume_ck["optimizer"])
         step, elapsed0, rows = int(resume_ck["step"]), float(resume_ck["elapsed_s"]), list(resume_ck.get("log", []))
         log.info("resumed %s at step %d (%.0f s)", ck_path, step, elapsed0)
+    fwd = dd.wrap(net, device)
 
     n_real = len(bank)
     steps_per_epoch = max(1, math.ceil(n_real / cfg.batch_size))
@@ -392,6 +396,8 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         "model_path": str(model_path.resolve()), "model_sha256": _sha256(model_path)}
 
     def save_all(done: bool) -> None:
+        if not dd.is_main:
+            return
         state = {"step": step, "elapsed_s": elapsed, "done": done, "log": rows}
         _save(rs_path, {**meta, **state, "format": RESUME_FORMAT,
                         "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
@@ -414,7 +420,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
             gr["lr"] = lr
         ramp = min(1.0, frac / cfg.loss_ramp) if cfg.loss_ramp > 0 else 1.0
         weights = replace(cfg.weights, l2=cfg.weights.l2 * ramp, l3=cfg.weights.l3 * ramp)
-        B = cfg.batch_size
+        B = dd.shard(cfg.batch_size)
         n_nov = int(round(B * cfg.novel_frac)) if pool is not None and len(pool) else 0
         idx = torch.randint(0, n_real, (B - n_nov,), generator=g)
         batch = make_batch(bank, idx, spec, cfg.augment, g)
@@ -426,7 +432,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         if cfg.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            mask_logit, nocs = net(x)
+            mask_logit, nocs = fwd(x)
         losses = regression_loss(mask_logit, nocs, batch["mask"].to(device), batch["nocs"].to(device),
                                  weights, nocs_valid=batch["valid"].to(device), nocs_norm=cfg.nocs_norm)
         opt.zero_grad(set_to_none=True)
@@ -448,11 +454,11 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
                 pool.squares[sl.numpy()] = new.squares
                 ring = (ring + k) % len(pool)
         now = time.perf_counter()
-        elapsed = elapsed0 + (now - t_start)
+        elapsed = dd.sync_elapsed(elapsed0 + (now - t_start))
         finished = progress_frac(step, elapsed) >= 1.0
         if step % cfg.log_every == 0 or finished:
             row = {"step": step, "elapsed_s": round(elapsed, 2), "lr": lr,
-                   **{k: v / n_acc for k, v in acc.items()}, "s_per_step": (now - t_win) / n_acc,
+                   **dd.mean({k: v / n_acc for k, v in acc.items()}), "s_per_step": (now - t_win) / n_acc,
                    "n_novel": n_nov}
             rows.append(row)
             acc, n_acc, t_win = {}, 0, now
@@ -462,13 +468,15 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
             save_all(False)
             last_ck = time.perf_counter()
     save_all(True)
-    if not cfg.keep_resume:
+    if not cfg.keep_resume and dd.is_main:
         rs_path.unlink(missing_ok=True)
+    dd.barrier()  # the files are written before any rank returns
+    dd.close()
     sps = [r["s_per_step"] for r in rows]
     return {"checkpoint": str(ck_path), "resume_checkpoint": str(rs_path), "steps": step, "elapsed_s": elapsed, "instances": n_real,
             "novel_views": pool is not None, "median_s_per_step": float(np.median(sps)) if sps else float("nan"),
             "final_loss": rows[-1]["loss"] if rows else float("nan"), "device": str(device), "threads": threads,
-            "bf16": bf16}
+            "bf16": bf16, "rank": dd.rank, "world_size": dd.world}
 
 
 def _cfg_json(cfg: TrainConfig) -> dict:

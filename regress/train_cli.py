@@ -4,6 +4,10 @@ Reads DATASET_ROOT/SPLIT/*/ (rgb/, mask_visib/, nocs/, scene_gt_info.json, scene
 scene_gt.json) and DATASET_ROOT/models/obj_XXXXXX.ply (the object in the NOCS frame, for novel views
 and the solver's mask renders); writes checkpoints/regressor_obj_XXXXXX.pt, a CSV log beside it and a
 loss-curve PNG. Training stops after --steps, --epochs or --time-budget, whichever comes first.
+
+Under ``torchrun --nproc-per-node N -m nerfpose.cli train ...`` it trains data-parallel (DDP; gloo on
+CPU, nccl on CUDA): --batch-size is the global batch, split across the N processes; rank 0 alone writes
+the same checkpoint files (:mod:`nerfpose.regress.distributed`).
 """
 
 from __future__ import annotations
@@ -106,6 +110,8 @@ def run(args) -> int:
     bars: list = []
 
     def progress(row: dict) -> None:
+        if os.environ.get("RANK", "0") != "0":  # torchrun: one bar, rank 0's
+            return
         if not bars:
             bars.append(tqdm(desc="train", unit="step", total=cfg.steps))
         bar = bars[0]
@@ -120,6 +126,8 @@ def run(args) -> int:
 
     from nerfpose.atomic import write_json
 
+    if summary.get("rank", 0) != 0:  # torchrun: rank 0 writes the report
+        return 0
     write_json(Path(summary["checkpoint"]).with_name(Path(summary["checkpoint"]).stem + "_report.json"), summary)
     print(json.dumps(summary, indent=2))
     return 0

@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "model; each is mapped to the CAD frame (cam_from_cad = cam_from_canon @ "
                              "inv(cad_from_canon)) before evaluation")
     parser.add_argument("--out", type=Path, help="output folder (default: print only)")
+    from nerfpose.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the error computation, by (result file, chunk of images),")
 
 
 def _fmt(v) -> str:
@@ -135,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
 
         alignments = load_alignment(args.align)
     data_cache: dict = {}
-    outputs = []
+    jobs = []
     for path in args.results:
         if not path.is_file():
             raise InputError("result file not found", file=path)
@@ -157,14 +160,28 @@ def run(args: argparse.Namespace) -> int:
         key = (dataset, split, split_type, str(args.targets))
         if key not in data_cache:
             data_cache[key] = load_eval_data(args.datasets_root, dataset, split, split_type, args.targets)
+        jobs.append((path, res, dataset, split, split_type, data_cache[key], align_warnings))
+
+    def one(job, errors_fn=None) -> tuple[Path, dict]:
+        path, res, dataset, split, split_type, data, align_warnings = job
         log.info("evaluating %s (%d estimates; dataset %s, split %s)", path.name, len(res), dataset, split)
         out = evaluate(res, args.datasets_root, dataset, split, names, args.targets, tasks=tasks,
-                       split_type=split_type, workers=args.workers, data=data_cache[key])
+                       split_type=split_type, workers=args.workers, data=data, errors_fn=errors_fn)
         out["result_file"] = str(path)
         if alignments is not None:
             out["align_file"] = str(args.align)
             out["warnings"] = align_warnings + out["warnings"]
-        outputs.append((path, out))
+        return path, out
+
+    if args.ray is None:
+        outputs = [one(j) for j in jobs]
+    else:
+        from nerfpose.bop_eval.ray_eval import RayErrors, map_files
+        from nerfpose.cluster import connected
+
+        with connected(args.ray) as ray:
+            errors_fn = RayErrors(ray)
+            outputs = map_files(lambda j: one(j, errors_fn), jobs, threads=len(jobs))
 
     # Everything computed: now write (atomically, one folder per result).
     if args.out is not None:

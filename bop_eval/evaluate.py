@@ -264,6 +264,7 @@ def evaluate(
     workers: int = 1,
     data: EvalData | None = None,
     progress: Callable[[int], None] | None = None,
+    errors_fn: Callable[..., dict[str, np.ndarray]] | None = None,
 ) -> dict:
     """Evaluate pose estimates as the BOP toolkit's ``eval_bop19_pose.py`` / ``eval_bop24_pose.py``.
 
@@ -279,6 +280,9 @@ def evaluate(
         workers: processes for the error computation (split by image); 1 = in this process.
         data: already loaded dataset side (:func:`load_eval_data`), to evaluate many files fast.
         progress: called with the number of (pair, error) computations done (for progress bars).
+        errors_fn: computes the raw errors instead of this process / ``workers``, with the arguments
+            of :func:`image_chunk_errors` (e.g. :class:`nerfpose.bop_eval.ray_eval.RayErrors`: chunks
+            of images as Ray tasks); it must return what :func:`image_chunk_errors` would.
 
     Returns:
         A JSON-ready dict: ``bop19`` (the official ``scores_bop19.json`` keys, per error ``recalls``
@@ -327,7 +331,8 @@ def evaluate(
 
     timing: dict = {}
     t0 = _time.perf_counter()
-    raw = _all_errors(needed, pair_row, pair_gt, results, data, workers, timing, progress)
+    raw = (errors_fn(needed, pair_row, pair_gt, results, data, timing, progress) if errors_fn is not None
+           else _all_errors(needed, pair_row, pair_gt, results, data, workers, timing, progress))
     timing["errors_wall_s"] = _time.perf_counter() - t0
 
     out: dict = {"dataset": data.info.name, "split": split, "split_type": split_type,

@@ -155,12 +155,16 @@ def evaluate_many(
     workers: int = 1,
     align: str | Path | None = None,
     on_evaluate: Callable[[Path], None] | None = None,
+    refused: list[tuple[Path, str]] | None = None,
+    errors_fn: Callable | None = None,
+    threads: int = 1,
 ) -> list[Entry]:
     """Evaluate result CSVs, reusing cached evaluations.
 
     All files are read and checked (name, syntax, content, dataset) before anything is evaluated or
-    written; a bad one raises :class:`InputError` naming it. Then each uncached file is evaluated and
-    its cache entry written (atomically, complete).
+    written; a bad one raises :class:`InputError` naming it, or, with a ``refused`` list, is appended
+    there as (path, the checker's message) and left out while the others are scored. Then each
+    uncached file is evaluated and its cache entry written (atomically, complete).
 
     Args:
         paths: result CSVs (``METHOD_DATASET-SPLIT[-TYPE][_ANY].csv`` unless dataset/split are given).
@@ -168,6 +172,10 @@ def evaluate_many(
         errors, tasks: as :func:`nerfpose.bop_eval.evaluate`.
         align: an ``align.json`` applied to every estimate first (:mod:`nerfpose.bop_eval.align`).
         on_evaluate: called with the path before each (uncached) evaluation.
+        refused: collects the files refused (see above) instead of raising.
+        errors_fn: the error computation of :func:`~nerfpose.bop_eval.evaluate.evaluate` (``--ray``:
+            :class:`~nerfpose.bop_eval.ray_eval.RayErrors`); ``threads``: files evaluated at once (each
+            thread waits on its own file's tasks, so that all files' chunks are in flight together).
     """
     from nerfpose.atomic import write_json
     from nerfpose.bop_eval.data import load_eval_data
@@ -191,32 +199,38 @@ def evaluate_many(
             log.warning("%s is given twice: listed once", p)
             continue
         seen.add(rp)
-        if not p.is_file():
-            raise InputError("result file not found", file=p)
-        ds, sp, st = dataset, split, split_type
-        if ds is None or sp is None:
-            try:
-                _, d0, s0, st0 = parse_result_name(p.stem)
-            except InputError as e:
-                raise InputError(e.message, file=p, field=e.field, hint=e.hint) from None
-            ds, sp = ds or d0, sp or s0
-            st = st if st is not None else st0
-        raw = p.read_bytes()
         try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError as e:
-            raise InputError("not UTF-8 text", file=p, line=raw[: e.start].count(b"\n") + 1) from None
-        res = parse_results_csv(text, str(p))
-        raise_first(check_results(res))
-        dkey = (ds, sp, st, None if targets is None else str(targets))
-        if dkey not in data_cache:
-            data_cache[dkey] = load_eval_data(datasets_root, ds, sp, st, targets)
-            fp_cache[dkey] = dataset_fingerprint(data_cache[dkey], with_depth="vsd" in errors)
-        key = cache_key(hashlib.sha256(raw).hexdigest(), fp_cache[dkey], ds, sp, st, errors, tasks, align_sha)
-        todo.append((p, res, ds, sp, st, dkey, key))
+            if not p.is_file():
+                raise InputError("result file not found", file=p)
+            ds, sp, st = dataset, split, split_type
+            if ds is None or sp is None:
+                try:
+                    _, d0, s0, st0 = parse_result_name(p.stem)
+                except InputError as e:
+                    raise InputError(e.message, file=p, field=e.field, hint=e.hint) from None
+                ds, sp = ds or d0, sp or s0
+                st = st if st is not None else st0
+            raw = p.read_bytes()
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as e:
+                raise InputError("not UTF-8 text", file=p, line=raw[: e.start].count(b"\n") + 1) from None
+            res = parse_results_csv(text, str(p))
+            raise_first(check_results(res))
+            dkey = (ds, sp, st, None if targets is None else str(targets))
+            if dkey not in data_cache:
+                data_cache[dkey] = load_eval_data(datasets_root, ds, sp, st, targets)
+                fp_cache[dkey] = dataset_fingerprint(data_cache[dkey], with_depth="vsd" in errors)
+            key = cache_key(hashlib.sha256(raw).hexdigest(), fp_cache[dkey], ds, sp, st, errors, tasks, align_sha)
+            todo.append((p, res, ds, sp, st, dkey, key))
+        except InputError as e:
+            if refused is None:
+                raise
+            log.warning("%s refused: %s", p, e)
+            refused.append((p, str(e)))
 
-    entries = []
-    for p, res, ds, sp, st, dkey, key in todo:
+    def one(job) -> Entry | None:
+        p, res, ds, sp, st, dkey, key = job
         cpath = Path(cache_dir) / f"{key}.json" if cache_dir is not None else None
         out = _read_cache(cpath, key) if cpath is not None else None
         cached = out is not None
@@ -228,15 +242,26 @@ def evaluate_many(
                 from nerfpose.bop_eval.align import apply_alignment
 
                 res, warnings = apply_alignment(res, alignments)
-            out = evaluate(res, datasets_root, ds, sp, errors, targets, tasks=tasks, split_type=st,
-                           workers=workers, data=data_cache[dkey])
+            try:
+                out = evaluate(res, datasets_root, ds, sp, errors, targets, tasks=tasks, split_type=st,
+                               workers=workers, data=data_cache[dkey], errors_fn=errors_fn)
+            except InputError as e:
+                if refused is None:
+                    raise
+                log.warning("%s refused: %s", p, e)
+                refused.append((p, str(e)))
+                return None
             out["warnings"] = warnings + out["warnings"]
             out = json.loads(json.dumps(out))  # the same types as a cached entry (string object ids)
             if cpath is not None:
                 write_json(cpath, {"key": key, "result_file": str(p), "out": out})
         out["result_file"] = str(p)
-        entries.append(Entry(path=p, method=method_name(p.stem), dataset=ds, split=sp, split_type=st, key=key,
-                             out=out, cached=cached))
+        return Entry(path=p, method=method_name(p.stem), dataset=ds, split=sp, split_type=st, key=key,
+                     out=out, cached=cached)
+
+    from nerfpose.bop_eval.ray_eval import map_files
+
+    entries = [e for e in map_files(one, todo, threads) if e is not None]
     return entries
 
 
@@ -364,8 +389,13 @@ def _title(key: tuple[str, str, str]) -> str:
     return f"{ds} / {sp}" + (f" ({st})" if st else "")
 
 
-def to_markdown(groups: dict[tuple[str, str, str], list[Entry]]) -> str:
-    """leaderboard.md: one table per (dataset, split)."""
+def refused_rows(refused: Sequence[tuple[Path, str]]) -> list[dict]:
+    """Rows of the files a leaderboard left out: file name and the checker's message."""
+    return [{"file": Path(p).name, "refused because": msg} for p, msg in refused]
+
+
+def to_markdown(groups: dict[tuple[str, str, str], list[Entry]], refused: Sequence[tuple[Path, str]] = ()) -> str:
+    """leaderboard.md: one table per (dataset, split), then the refused files if any."""
     out = ["# Leaderboard", ""]
     for key, g in groups.items():
         rows = summary_rows(g)
@@ -373,6 +403,10 @@ def to_markdown(groups: dict[tuple[str, str, str], list[Entry]]) -> str:
         out += [f"## {_md(_title(key))}", "", "| " + " | ".join(_md(c) for c in cols) + " |",
                 "|" + "|".join("---" for _ in cols) + "|"]
         out += ["| " + " | ".join(_md(_fmt(r.get(c))) for c in cols) + " |" for r in rows]
+        out.append("")
+    if refused:
+        out += ["## Refused files", "", "| file | refused because |", "|---|---|"]
+        out += [f"| {_md(r['file'])} | {_md(r['refused because'])} |" for r in refused_rows(refused)]
         out.append("")
     return "\n".join(out)
 
@@ -514,8 +548,9 @@ def _html_table(rows: Sequence[dict], table_id: str) -> str:
             f'<tbody>\n{chr(10).join(body)}\n</tbody></table></div>')
 
 
-def to_html(groups: dict[tuple[str, str, str], list[Entry]], title: str = "nerfpose leaderboard") -> str:
-    """The self-contained leaderboard page (sortable tables and embedded PNG plots)."""
+def to_html(groups: dict[tuple[str, str, str], list[Entry]], title: str = "nerfpose leaderboard",
+            refused: Sequence[tuple[Path, str]] = ()) -> str:
+    """The self-contained leaderboard page (sortable tables and embedded PNG plots; the refused files last)."""
     from nerfpose import __version__
 
     esc = html.escape
@@ -536,6 +571,10 @@ def to_html(groups: dict[tuple[str, str, str], list[Entry]], title: str = "nerfp
                          f"{esc(_title(key))}\" src=\"data:image/png;base64,{base64.b64encode(png).decode()}\">")
         parts.append("<h3>Per object and error</h3>")
         parts.append(_html_table(object_rows(g), f"objects-{gi}"))
+        parts.append("</section>")
+    if refused:
+        parts.append('<section class="refused"><h2>Refused files</h2>')
+        parts.append(_html_table(refused_rows(refused), "refused"))
         parts.append("</section>")
     parts.append(f"<script>{_SORT_JS}</script></body></html>")
     return "\n".join(parts) + "\n"

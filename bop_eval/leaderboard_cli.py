@@ -5,12 +5,17 @@ content, the dataset's files, the error set and tasks, --align, the nerfpose ver
 one new CSV evaluates only that one. The method of a row is the file name before the first '_'. The
 HTML page has sortable tables (AR per error and per object, time per image) and recall-versus-
 threshold plots as embedded PNGs; open it offline. All files are read and checked before anything is
-evaluated; on bad input (exit 2) no leaderboard file is written.
+evaluated; a file that is refused (bad name, syntax, content, dataset) is left out, listed with the
+checker's message (stderr, leaderboard.md, leaderboard.html), and the others are scored; the exit status
+is then 2. With no file left, nothing is written. With --ray the error computation runs as Ray tasks by
+(result file, chunk of images), all files at once (:mod:`nerfpose.bop_eval.ray_eval`); the scores and
+the cache are the same.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from nerfpose.errors import InputError
@@ -32,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="processes for the error computation (default 1)")
     parser.add_argument("--no-cache", action="store_true", help="evaluate everything again (the cache is rewritten)")
     parser.add_argument("--title", default="nerfpose leaderboard", help="page title")
+    from nerfpose.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the error computation, by (result file, chunk of images),")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,22 +60,40 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(p.name[:40], refresh=False)
         bar.update(1)
 
-    try:
+    refused: list = []
+
+    def evaluate_all(errors_fn=None, threads: int = 1):
+        kw = dict(dataset=args.dataset, split=args.split, split_type=args.split_type, targets=args.targets,
+                  workers=args.workers, align=args.align, on_evaluate=on_evaluate, refused=refused,
+                  errors_fn=errors_fn, threads=threads)
         if args.no_cache:
-            entries = lb.evaluate_many(args.results, args.datasets_root, None, names, tasks, dataset=args.dataset,
-                                       split=args.split, split_type=args.split_type, targets=args.targets,
-                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate)
+            entries = lb.evaluate_many(args.results, args.datasets_root, None, names, tasks, **kw)
             _rewrite_cache(entries, cache)
+            return entries
+        return lb.evaluate_many(args.results, args.datasets_root, cache, names, tasks, **kw)
+
+    try:
+        if args.ray is None:
+            entries = evaluate_all()
         else:
-            entries = lb.evaluate_many(args.results, args.datasets_root, cache, names, tasks, dataset=args.dataset,
-                                       split=args.split, split_type=args.split_type, targets=args.targets,
-                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate)
+            from nerfpose.bop_eval.ray_eval import RayErrors
+            from nerfpose.cluster import connected
+
+            with connected(args.ray) as ray:
+                entries = evaluate_all(RayErrors(ray), threads=len(args.results))
     finally:
         bar.close()
+    order = {p: i for i, p in enumerate(args.results)}
+    refused.sort(key=lambda r: order.get(r[0], len(order)))
+    for p, msg in refused:
+        print(f"nerfpose leaderboard: refused {p}: {msg}", file=sys.stderr)
+    if not entries:
+        print("nerfpose leaderboard: no result file could be scored; nothing written", file=sys.stderr)
+        return 2
     groups = lb.group_entries(entries)
     # Render everything, then write (each file atomically).
-    texts = {"leaderboard.csv": lb.to_csv(groups), "leaderboard.md": lb.to_markdown(groups),
-             "leaderboard.html": lb.to_html(groups, title=args.title)}
+    texts = {"leaderboard.csv": lb.to_csv(groups), "leaderboard.md": lb.to_markdown(groups, refused),
+             "leaderboard.html": lb.to_html(groups, title=args.title, refused=refused)}
     for name, text in texts.items():
         write_text(args.out / name, text)
     for key, g in groups.items():
@@ -75,8 +101,9 @@ def run(args: argparse.Namespace) -> int:
         rows = lb.summary_rows(g)
         print_table([{k: v for k, v in r.items() if " obj " not in k} for r in rows])
     print(f"{len(entries)} result file(s), {len(evaluated)} evaluated, {len(entries) - len(evaluated)} from the cache; "
-          f"leaderboard written to {args.out}/leaderboard.html (.md, .csv)")
-    return 0
+          f"leaderboard written to {args.out}/leaderboard.html (.md, .csv)"
+          + (f"; {len(refused)} refused" if refused else ""))
+    return 2 if refused else 0
 
 
 def _rewrite_cache(entries, cache: Path) -> None:

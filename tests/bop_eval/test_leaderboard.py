@@ -119,7 +119,7 @@ def test_dataset_change_invalidates(synth, csvs, tmp_path):
     assert fp0 != fp1
 
 
-def test_bad_input_writes_nothing(synth, csvs, tmp_path, capsys):
+def test_a_bad_file_is_refused_and_named_the_others_scored(synth, csvs, tmp_path, capsys):
     root, _ = synth
     bad = tmp_path / "broken_synthbop-test.csv"
     lines = csvs["good"].read_text().split("\n")
@@ -129,7 +129,11 @@ def test_bad_input_writes_nothing(synth, csvs, tmp_path, capsys):
     rc = main(["leaderboard", str(csvs["good"]), str(bad), "--datasets-root", str(root), "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and "broken_synthbop-test.csv:6" in err
-    assert not out.exists()
+    assert [r["method"] for r in _read_csv(out / "leaderboard.csv")] == ["good"]
+    md = (out / "leaderboard.md").read_text()
+    assert "## Refused files" in md and "broken_synthbop-test.csv" in md.split("## Refused files")[1]
+    assert "broken_synthbop-test.csv" in (out / "leaderboard.html").read_text()
+    out = tmp_path / "lb2"  # no file left to score: nothing written
     rc = main(["leaderboard", str(tmp_path / "nodataset.csv"), "--datasets-root", str(root), "--out", str(out)])
     assert rc == 2 and "nodataset.csv" in capsys.readouterr().err
     odd = tmp_path / "m_nosuch-test.csv"

@@ -16,20 +16,23 @@ import yaml
 
 from nerfpose.cli import main
 from nerfpose.errors import InputError
-from nerfpose.pipeline import load_config, run_pipeline, stage_resources
+from nerfpose.pipeline import StageFailed, load_config, run_pipeline, stage_resources
 
 
 class FakeCli:
     """Writes each stage's declared outputs (picklable: runs in a Ray worker)."""
 
-    def __init__(self, cfg) -> None:
+    def __init__(self, cfg, fail: tuple[str, str] | None = None) -> None:
         from nerfpose.pipeline import build_stages
 
+        self.fail = None if fail is None else (str(cfg.out / fail[0]), fail[1])
         self.outputs = {str(cfg.out / o.name): {s.argv[0]: s.outputs for s in build_stages(cfg, o)}
                         for o in cfg.objects}
 
     def __call__(self, argv: list[str]) -> int:
         root = next(r for r in self.outputs if f"{r}/" in " ".join(argv))
+        if (root, argv[0]) == self.fail:
+            return 2
         for out in self.outputs[root][argv[0]]:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(argv[0]) if out.suffix else out.mkdir(parents=True, exist_ok=True)
@@ -86,6 +89,21 @@ def test_fake_stages_run_then_skip_and_infeasible_resources_are_refused(tmp_path
     with pytest.raises(InputError, match="no node of the Ray cluster") as e:
         run_pipeline(cfg, run_cli=FakeCli(cfg), ray_address="local")
     assert e.value.field == "ray/resources/label"
+
+
+def test_a_failed_stage_stops_its_object_only(tmp_path, ray_local):
+    ray_local.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    cfg = load_config(_fake_config(tmp_path))
+    with pytest.raises(StageFailed, match="object 'b'") as e:
+        run_pipeline(cfg, run_cli=FakeCli(cfg, fail=("b", "label")), ray_address="local")
+    assert e.value.rc == 2 and e.value.stage == "label"
+    rep = json.loads((tmp_path / "runs" / "pipeline_report.json").read_text())["objects"]
+    assert list(rep["a"]) == ["capture", "label", "reconstruct", "train"]  # the other object went on
+    assert list(rep["b"]) == ["capture", "label"] and "failed" in rep["b"]["label"]
+    # fixed, the next run skips what was done and runs the rest
+    rep = run_pipeline(cfg, run_cli=FakeCli(cfg), ray_address="local")["objects"]
+    assert [k for k, r in rep["b"].items() if not r["skipped"]] == ["label", "reconstruct", "train"]
+    assert all(r["skipped"] for r in rep["a"].values())
 
 
 # --------------------------------------------------------------------------------------------------

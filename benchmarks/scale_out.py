@@ -11,10 +11,11 @@ Figures: wall time of the evaluation (Ray start-up excluded), speed-up against o
 start-up (``ray.init`` plus a first task on each worker that imports the evaluator) and the speed-up with it.
 Then the cost model, from the one-process run's split into error work (the tasks' share, per image)
 and driver work (parsing, checking, matching, scoring: serial, per image), and the measured per-task
-overhead at N=1:
+overhead (the round trip of an empty chunk task with its arguments):
 
-    T(F files, I images, W workers) = start-up + F I d + (F I e + n_tasks o) / W
+    T(F files, I images, W workers) = start-up + max(F I d, (F I e + n_tasks o) / W)
 
+(the driver's threads score one file while the tasks of the others run)
 with n_tasks = F max(I / 64, 2 W) (ray_eval's chunking); printed for 100 files x 5,000 images on 64
 workers, with the part that dominates.
 
@@ -62,12 +63,42 @@ def run_board(paths: list[Path], root: Path, errors_fn=None, threads: int = 1) -
     return wall, entries, sum(e.out["timing"]["errors_wall_s"] for e in entries)
 
 
+#: Seconds a warm-up task holds its worker, so that each of the N workers gets one (subtracted).
+WARM_HOLD_S = 0.5
+
+
 def _warm_up() -> int:
     import nerfpose.bop_eval.evaluate  # noqa: F401
     import nerfpose.bop_eval.vsd_render  # noqa: F401
     import nerfpose.render  # noqa: F401
 
+    time.sleep(WARM_HOLD_S)
     return os.getpid()
+
+
+def _empty_chunk(data, res, needed, pair_row, pair_gt) -> int:
+    return len(pair_row)
+
+
+def task_round_trip(ray, fn, csv: Path, root: Path, n: int = 30) -> float:
+    """Seconds per chunk task that does no work, given the same kind of arguments (object-store
+    references of the dataset and of a file's estimates, a chunk's index arrays), run one at a time."""
+    import numpy as np
+
+    from nerfpose.bop_eval.data import load_eval_data
+    from nerfpose.datasets.bop_io import load_results_csv
+
+    data = load_eval_data(root, "synthbop", "test")
+    res = load_results_csv(csv)
+    dref, rref = fn.data_ref(data, ("vsd", "mssd", "mspd")), ray.put(res)
+    task = ray.remote(_empty_chunk)
+    idx = np.arange(min(len(res), 64))
+    needed = {k: np.ones(len(idx), bool) for k in ("vsd", "mssd", "mspd")}
+    ray.get(task.remote(dref, rref, needed, idx, idx))
+    t0 = time.perf_counter()
+    for _ in range(n):
+        ray.get(task.remote(dref, rref, needed, idx, idx))
+    return (time.perf_counter() - t0) / n
 
 
 def scores(entries) -> list:
@@ -103,7 +134,7 @@ def main() -> int:
           f"(made in {time.perf_counter() - t0:.1f} s)", flush=True)
 
     one_walls, one_err = [], []
-    runs: dict[int, dict[str, list]] = {w: {"wall": [], "start": [], "tasks": []} for w in workers}
+    runs: dict[int, dict[str, list]] = {w: {"wall": [], "start": [], "tasks": [], "rtt": []} for w in workers}
     ref = None
     for rep in range(args.repeats):
         wall, entries, err = run_board(paths, root)
@@ -115,14 +146,17 @@ def main() -> int:
         for w in workers:
             t0 = time.perf_counter()
             ray.init(num_cpus=w, include_dashboard=False, log_to_driver=False, configure_logging=False)
-            ray.get([_warm.remote() for _ in range(w)])  # the workers are up, the evaluator imported
-            start = time.perf_counter() - t0
+            pids = ray.get([_warm.remote() for _ in range(w)])  # the workers are up, the evaluator imported
+            start = time.perf_counter() - t0 - WARM_HOLD_S
+            if len(set(pids)) < w:
+                print(f"warning: the warm-up reached {len(set(pids))} of {w} workers", flush=True)
             try:
                 fn = RayErrors(ray)
                 wall, entries, _ = run_board(paths, root, errors_fn=fn, threads=len(paths))
                 if scores(entries) != ref:
                     raise SystemExit(f"scores with {w} Ray workers differ from one process")
                 runs[w]["tasks"].append(fn.tasks)
+                runs[w]["rtt"].append(task_round_trip(ray, fn, paths[0], root))
             finally:
                 ray.shutdown()
             runs[w]["wall"].append(wall)
@@ -144,8 +178,7 @@ def main() -> int:
     e = med(one_err) / (nf * ni)  # error work per image (s)
     d = max(0.0, (one - med(one_err)) / (nf * ni))  # driver work per image (s), serial
     w1 = workers[0]
-    # what a run on w1 workers costs beyond its share of the one-process work, per task
-    o = max(0.0, (med(runs[w1]["wall"]) - one / w1) * w1 / runs[w1]["tasks"][0])
+    o = med(runs[w1]["rtt"])  # a chunk task's round trip, its arguments included, no work
     start = med(runs[workers[-1]]["start"])
     nf2, ni2, nw2 = 100, 5000, 64
     tasks2 = nf2 * max(math.ceil(ni2 / 64), 2 * nw2)
@@ -154,10 +187,11 @@ def main() -> int:
     model = [
         "",
         f"Cost model from these runs: error work e = {1000 * e:.2f} ms per image, driver work (serial) "
-        f"d = {1000 * d:.2f} ms per image, task overhead o = {1000 * o:.1f} ms (at {w1} worker(s)), start-up "
+        f"d = {1000 * d:.2f} ms per image (an upper bound: it includes the one-off loading of the dataset), task overhead o = {1000 * o:.1f} ms (round trip of an empty chunk "
+        f"task with its arguments, one after the other on {w1} worker(s)), start-up "
         f"{start:.1f} s. For 100 files x 5,000 images on 64 workers ({tasks2} tasks): "
-        f"{start:.0f} s + driver {drv:.0f} s + tasks {work:.0f} s = {start + drv + work:.0f} s, against "
-        f"{one2:.0f} s in one process ({one2 / (start + drv + work):.1f}x); "
+        f"{start:.0f} s + max(driver {drv:.0f} s, tasks {work:.0f} s) = {start + max(drv, work):.0f} s, against "
+        f"{one2:.0f} s in one process ({one2 / (start + max(drv, work)):.1f}x); "
         + ("the serial driver part (parsing, matching, scoring in the calling process) dominates: the "
            "next step is scoring in tasks too." if drv > work else "the tasks dominate: more workers help."),
         "",

@@ -7,8 +7,9 @@ fresh local Ray (``ray.init(num_cpus=N)``) is started, timed, used and shut down
 interleaved (one process, N=1, N=2, ..., repeated) and the medians reported. Every run's scores are
 checked equal to the one-process run's, to the bit.
 
-Figures: wall time of the evaluation (Ray start-up excluded), speed-up against one process, the Ray
-start-up (``ray.init`` plus a first task on each worker that imports the evaluator) and the speed-up with it.
+Figures: wall time of the evaluation in the steady state (the second run on a started Ray: the first
+one shares the CPUs with Ray's own agents, busy for a while after ``ray.init``), speed-up against one
+process, the first run's wall, the Ray start-up (``ray.init`` plus a first task on each worker that imports the evaluator) and the speed-up with it.
 Then the cost model, from the one-process run's split into error work (the tasks' share, per image)
 and driver work (parsing, checking, matching, scoring: serial, per image), and the measured per-task
 overhead (the round trip of an empty chunk task with its arguments):
@@ -56,10 +57,11 @@ def run_board(paths: list[Path], root: Path, errors_fn=None, threads: int = 1) -
     """(wall s, entries, sum of the error computation's wall over the files) of one uncached leaderboard."""
     from nerfpose.bop_eval import leaderboard as lb
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     entries = lb.evaluate_many(paths, root, None, ("vsd", "mssd", "mspd"), ("bop19",), errors_fn=errors_fn,
                                threads=threads)
     wall = time.perf_counter() - t0
+    run_board.cpu_s = time.process_time() - c0  # this process's CPU seconds (the driver's, under Ray)
     return wall, entries, sum(e.out["timing"]["errors_wall_s"] for e in entries)
 
 
@@ -133,16 +135,19 @@ def main() -> int:
     print(f"{len(paths)} result files, {n_img} target images at {args.width}x{args.height} "
           f"(made in {time.perf_counter() - t0:.1f} s)", flush=True)
 
-    one_walls, one_err = [], []
-    runs: dict[int, dict[str, list]] = {w: {"wall": [], "start": [], "tasks": [], "rtt": []} for w in workers}
+    one_walls, one_err, one_cpu = [], [], []
+    load0 = os.getloadavg()[0]
+    runs: dict[int, dict[str, list]] = {w: {"wall": [], "first": [], "start": [], "tasks": [], "rtt": []}
+                                        for w in workers}
     ref = None
     for rep in range(args.repeats):
         wall, entries, err = run_board(paths, root)
         one_walls.append(wall)
         one_err.append(err)
+        one_cpu.append(run_board.cpu_s)
         ref = ref or scores(entries)
         assert scores(entries) == ref
-        print(f"[{rep}] one process: {wall:.2f} s (errors {err:.2f} s)", flush=True)
+        print(f"[{rep}] one process: {wall:.2f} s (errors {err:.2f} s, CPU {run_board.cpu_s:.2f} s)", flush=True)
         for w in workers:
             t0 = time.perf_counter()
             ray.init(num_cpus=w, include_dashboard=False, log_to_driver=False, configure_logging=False)
@@ -151,27 +156,33 @@ def main() -> int:
             if len(set(pids)) < w:
                 print(f"warning: the warm-up reached {len(set(pids))} of {w} workers", flush=True)
             try:
-                fn = RayErrors(ray)
-                wall, entries, _ = run_board(paths, root, errors_fn=fn, threads=len(paths))
-                if scores(entries) != ref:
-                    raise SystemExit(f"scores with {w} Ray workers differ from one process")
+                walls = []
+                for _ in range(2):  # the first run after the start, then the steady state
+                    fn = RayErrors(ray)
+                    wall, entries, _ = run_board(paths, root, errors_fn=fn, threads=len(paths))
+                    if scores(entries) != ref:
+                        raise SystemExit(f"scores with {w} Ray workers differ from one process")
+                    walls.append(wall)
                 runs[w]["tasks"].append(fn.tasks)
                 runs[w]["rtt"].append(task_round_trip(ray, fn, paths[0], root))
             finally:
                 ray.shutdown()
-            runs[w]["wall"].append(wall)
+            runs[w]["first"].append(walls[0])
+            runs[w]["wall"].append(walls[1])
             runs[w]["start"].append(start)
-            print(f"[{rep}] Ray {w} worker(s): {wall:.2f} s + start-up {start:.2f} s, {fn.tasks} tasks", flush=True)
+            print(f"[{rep}] Ray {w} worker(s): start-up {start:.2f} s, first run {walls[0]:.2f} s, second "
+                  f"{walls[1]:.2f} s, {fn.tasks} tasks", flush=True)
 
     med = statistics.median
     one = med(one_walls)
-    rows = ["| run | wall s (median) | speed-up | Ray start-up s | speed-up with start-up | tasks |",
-            "|---|---|---|---|---|---|",
-            f"| one process | {one:.2f} | 1.00 | - | - | - |"]
+    rows = ["| run | wall s, steady (median) | speed-up | Ray start-up s | first run after the start s | "
+            "speed-up of start-up + first run | tasks |",
+            "|---|---|---|---|---|---|---|",
+            f"| one process | {one:.2f} (CPU {med(one_cpu):.2f}) | 1.00 | - | - | - | - |"]
     for w in workers:
         r = runs[w]
-        wl, st = med(r["wall"]), med(r["start"])
-        rows.append(f"| Ray, {w} worker(s) | {wl:.2f} | {one / wl:.2f} | {st:.2f} | {one / (wl + st):.2f} | "
+        wl, st, fi = med(r["wall"]), med(r["start"]), med(r["first"])
+        rows.append(f"| Ray, {w} worker(s) | {wl:.2f} | {one / wl:.2f} | {st:.2f} | {fi:.2f} | {one / (fi + st):.2f} | "
                     f"{r['tasks'][0]} |")
     # cost model
     nf, ni = len(paths), n_img
@@ -199,7 +210,8 @@ def main() -> int:
         f"({args.scenes} scenes x {args.images}) at {args.width}x{args.height}, 4 instances per image, errors "
         f"vsd,mssd,mspd, no cache; {args.repeats} interleaved repeats; scores equal to one process in every "
         "run. A timing benchmark (no tuning/held-out split). The 2-core machine is shared: the load average "
-        f"was {os.getloadavg()[0]:.1f} at the end.",
+        f"was {load0:.1f} at the start and {os.getloadavg()[0]:.1f} at the end; the one process's CPU seconds "
+        "against its wall show the share of a core it got.",
     ]
     table = "\n".join(rows + model)
     print(table)

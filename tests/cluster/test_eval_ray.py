@@ -96,3 +96,20 @@ def test_eval_and_leaderboard_with_ray_equal_one_process_on_lmo_megapose(lmo, ra
     cols = dict(zip(row[0].split(","), row[1].split(",")))
     assert float(cols["AR_MSSD"]) == one["scores_bop19.json"]["bop19_average_recall_mssd"]
     assert float(cols["mAP"]) == json.loads((tmp_path / "one" / csv.stem / "scores_bop24.json").read_text())["bop24_mAP"]
+
+
+def test_the_dataset_goes_to_the_object_store_once_per_run(synth, ray_local):
+    from nerfpose.bop_eval import evaluate, load_eval_data
+    from nerfpose.bop_eval.ray_eval import RayErrors
+    from nerfpose.datasets.bop_io import load_results_csv
+
+    root, csvs = synth
+    data = load_eval_data(root, "synthbop")
+    fn = RayErrors(ray_local)
+    for m in METHODS:
+        res = load_results_csv(csvs[m])
+        one = evaluate(res, root, "synthbop", errors=("mssd", "mspd"), tasks=("bop19", "bop24"), data=data)
+        ray = evaluate(res, root, "synthbop", errors=("mssd", "mspd"), tasks=("bop19", "bop24"), data=data,
+                       errors_fn=fn)
+        assert {k: v for k, v in ray.items() if k != "timing"} == {k: v for k, v in one.items() if k != "timing"}
+    assert fn.puts == 1 and fn.tasks == 3 * 4  # one dataset; 3 files x 4 chunks of one image

@@ -32,6 +32,7 @@ def test_batch_split_and_seeds_per_rank(monkeypatch):
         from_env()
 
 
+@pytest.mark.slow
 def test_torchrun_two_cpu_processes_train_a_checkpoint_that_predicts(tiny_dataset, tmp_path):
     import torch
 

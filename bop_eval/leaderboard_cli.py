@@ -5,12 +5,17 @@ content, the dataset's files, the error set and tasks, --align, the nerfpose ver
 one new CSV evaluates only that one. The method of a row is the file name before the first '_'. The
 HTML page has sortable tables (AR per error and per object, time per image) and recall-versus-
 threshold plots as embedded PNGs; open it offline. All files are read and checked before anything is
-evaluated; on bad input (exit 2) no leaderboard file is written.
+evaluated; a file that is refused (bad name, syntax, content, dataset) is left out, listed with the
+checker's message (stderr, leaderboard.md, leaderboard.html), and the others are scored; the exit status
+is then 2. With no file left, nothing is written. With --ray the error computation runs as Ray tasks by
+(result file, chunk of images), all files at once (:mod:`nerfpose.bop_eval.ray_eval`); the scores and
+the cache are the same.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from nerfpose.errors import InputError
@@ -35,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--title", default="nerfpose leaderboard", help="page title")
     parser.add_argument("--bbox-type", default="amodal", choices=["amodal", "modal"], help="BOP22 bbox GT type")
     parser.add_argument("--stream", help="per-stream datasets (scene_gt_{stream}.json...): the stream to evaluate")
+    from nerfpose.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the error computation, by (result file, chunk of images),")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,24 +73,41 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(p.name[:40], refresh=False)
         bar.update(1)
 
-    try:
+    refused: list = []
+
+    def evaluate_all(errors_fn=None, threads: int = 1):
+        kw = dict(dataset=args.dataset, split=args.split, split_type=args.split_type, targets=args.targets,
+                  workers=args.workers, align=args.align, on_evaluate=on_evaluate, refused=refused,
+                  errors_fn=errors_fn, threads=threads, stream=args.stream)
         if args.no_cache:
-            entries = lb.evaluate_many(args.results, args.datasets_root, None, names, tasks, dataset=args.dataset,
-                                       split=args.split, split_type=args.split_type, targets=args.targets,
-                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate,
-                                       stream=args.stream)
+            entries = lb.evaluate_many(args.results, args.datasets_root, None, names, tasks, **kw)
             _rewrite_cache(entries, cache)
+            return entries
+        return lb.evaluate_many(args.results, args.datasets_root, cache, names, tasks, **kw)
+
+    try:
+        if args.ray is None:
+            entries = evaluate_all()
         else:
-            entries = lb.evaluate_many(args.results, args.datasets_root, cache, names, tasks, dataset=args.dataset,
-                                       split=args.split, split_type=args.split_type, targets=args.targets,
-                                       workers=args.workers, align=args.align, on_evaluate=on_evaluate,
-                                       stream=args.stream)
+            from nerfpose.bop_eval.ray_eval import RayErrors
+            from nerfpose.cluster import connected
+
+            with connected(args.ray) as ray:
+                entries = evaluate_all(RayErrors(ray), threads=len(args.results))
     finally:
         bar.close()
+    order = {p: i for i, p in enumerate(args.results)}
+    refused.sort(key=lambda r: order.get(r[0], len(order)))
+    for p, msg in refused:
+        print(f"nerfpose leaderboard: refused {p}: {msg}", file=sys.stderr)
+    if not entries and not coco_entries:
+        print("nerfpose leaderboard: no result file could be scored; nothing written", file=sys.stderr)
+        return 2
     groups = lb.group_entries(entries)
     # Render everything, then write (each file atomically).
-    texts = {"leaderboard.csv": lb.to_csv(groups), "leaderboard.md": lb.to_markdown(groups),
-             "leaderboard.html": lb.to_html(groups, title=args.title, extra_html=lbc.to_html_sections(coco_groups))}
+    texts = {"leaderboard.csv": lb.to_csv(groups), "leaderboard.md": lb.to_markdown(groups, refused),
+             "leaderboard.html": lb.to_html(groups, title=args.title, extra_html=lbc.to_html_sections(coco_groups),
+                                            refused=refused)}
     if coco_groups:
         texts["leaderboard.md"] += "\n" + lbc.to_markdown(coco_groups)
         texts["leaderboard_bop22.csv"] = lbc.to_csv(coco_groups)
@@ -98,8 +123,9 @@ def run(args: argparse.Namespace) -> int:
     n_coco_cached = sum(e.cached for e in coco_entries)
     print(f"{len(entries) + len(coco_entries)} result file(s), {len(evaluated) + len(coco_entries) - n_coco_cached} "
           f"evaluated, {len(entries) - len(evaluated) + n_coco_cached} from the cache; "
-          f"leaderboard written to {args.out}/leaderboard.html (.md, .csv)")
-    return 0
+          f"leaderboard written to {args.out}/leaderboard.html (.md, .csv)"
+          + (f"; {len(refused)} refused" if refused else ""))
+    return 2 if refused else 0
 
 
 def _rewrite_cache(entries, cache: Path) -> None:

@@ -63,11 +63,12 @@ from nerfpose.datasets.synth_scene import (
     render_colour,
 )
 from nerfpose.errors import InputError
-from nerfpose.geometry import look_at, make_T
+from nerfpose.geometry import invert_T, look_at, make_T
 
 log = logging.getLogger(__name__)
 
 TRAJECTORIES = ("hemisphere", "turntable", "handheld")
+RENDERERS = ("basic", "pbr")
 SCENE_ID = 1
 OBJ_ID = 1
 VISIB_DELTA_MM = 15.0
@@ -97,6 +98,11 @@ class SynthConfig:
         focal: focal length as a multiple of the image width.
         depth_scale: mm per unit of the depth PNGs.
         object_yaw_deg: yaw of the object on the board (None: drawn from the seed).
+        renderer: ``basic`` (:mod:`synth_scene`: ray cast, Lambertian, hard shadows) or ``pbr``
+            (:mod:`synth_pbr`: Mitsuba 3 path tracing; needs ``nerfpose[pbr]``). The same scene and GT.
+        spp: pbr samples per pixel. pbr_variant: ``auto`` | ``llvm_ad_rgb`` | ``scalar_rgb``.
+        threads: pbr render threads (1: byte-identical output per seed and variant).
+        jpeg_quality: 0 (PNG pixels as rendered) or 1..100: the frames go through JPEG at that quality.
     """
 
     object: str = "blob"
@@ -117,13 +123,18 @@ class SynthConfig:
     focal: float = 0.9
     depth_scale: float = 0.1
     object_yaw_deg: float | None = None
+    renderer: str = "basic"
+    spp: int = 16
+    pbr_variant: str = "auto"
+    threads: int = 1
+    jpeg_quality: int = 0
 
     def check(self) -> None:
         """Raise :class:`InputError` on a bad field."""
         def bad(msg: str, fld: str) -> InputError:
             return InputError(msg, field=fld)
 
-        for k in ("frames", "test_frames", "width", "height", "occluders", "seed"):
+        for k in ("frames", "test_frames", "width", "height", "occluders", "seed", "spp", "threads", "jpeg_quality"):
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise bad(f"must be an integer, got {v!r}", k)
@@ -137,6 +148,12 @@ class SynthConfig:
             raise bad(f"must be 0..20, got {self.occluders}", "occluders")
         if self.seed < 0:
             raise bad(f"must be >= 0, got {self.seed}", "seed")
+        if self.renderer not in RENDERERS:
+            raise bad(f"unknown renderer {self.renderer!r}; known: {', '.join(RENDERERS)}", "renderer")
+        if not 1 <= self.spp <= 65536 or not 1 <= self.threads <= 1024:
+            raise bad("spp must be 1..65536 and threads 1..1024", "spp" if self.spp < 1 or self.spp > 65536 else "threads")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise bad(f"must be 0 (off) .. 100, got {self.jpeg_quality}", "jpeg_quality")
         if self.trajectory not in TRAJECTORIES:
             raise bad(f"unknown trajectory {self.trajectory!r}; known: {', '.join(TRAJECTORIES)}", "trajectory")
         for k in ("blur_px", "noise", "focal", "depth_scale"):
@@ -320,7 +337,7 @@ def _occluder_library() -> list[SynthObject]:
             m = (w1(xyz) + 0.4 * w2(xyz)) > 0
             return np.where(m[:, None], c1, c2).astype(np.float32)
 
-        out.append(_procedural(f"occluder{i}", v, f, nrm, colour))
+        out.append(_procedural(f"occluder{i}", v, f, nrm, colour, material=("plastic", "chrome", "matte", "glaze")[i]))
     return out
 
 
@@ -571,6 +588,14 @@ class _Generator:
         self.Kc[0, 2] += self.margin
         self.Kc[1, 2] += self.margin
         self.light_rng_seed = [cfg.seed, 98]
+        self.pbr = None
+        if cfg.renderer == "pbr":
+            from nerfpose.datasets.synth_pbr import PbrScene
+
+            lib = [(o, o.material) for o, _, _ in _occluders()] if cfg.occluders > 0 else []
+            self.pbr = PbrScene(self.obj, self.board_from_obj, self.board, self.Kc, self.W + 2 * self.margin,
+                                self.H + 2 * self.margin, occluders=lib, occluder_slots=cfg.occluders, spp=cfg.spp,
+                                variant=cfg.pbr_variant, threads=cfg.threads)
         self.poses = {
             "train": make_trajectory(cfg.trajectory, cfg.frames, self.centre_w, self.d0,
                                      np.random.default_rng([cfg.seed, 1])),
@@ -587,15 +612,30 @@ class _Generator:
         cam_from_world = poses[i]
         rng = np.random.default_rng([cfg.seed, 10 + _SPLIT_CODE[split], i])
         light = make_light(split, i, len(poses), self.centre_w, rng, np.random.default_rng(self.light_rng_seed))
-        occ = []
+        occ, occ_lib_idx = [], []
         if split == "test" and cfg.occluders > 0:
             lib = _occluders()
             for idx, world_from_occ in place_occluders(cfg.occluders, cam_from_world, self.centre_w, self.radius, rng):
                 occ.append((lib[idx][1], Foreground(lib[idx][2], world_from_occ, lib[idx][0])))
+                occ_lib_idx.append(idx)
         fgs = [Foreground(self.caster, self.board_from_obj, self.obj)] + [f for _, f in occ]
         Wc, Hc = self.W + 2 * self.margin, self.H + 2 * self.margin
-        plane = plane_hits(self.Kc, cam_from_world, Wc, Hc)
-        lin = render_colour(self.Kc, cam_from_world, Wc, Hc, self.board, fgs, light, shadows=cfg.shadows, plane=plane)
+        if self.pbr is None:
+            plane = plane_hits(self.Kc, cam_from_world, Wc, Hc)
+            lin = render_colour(self.Kc, cam_from_world, Wc, Hc, self.board, fgs, light, shadows=cfg.shadows,
+                                plane=plane)
+        else:
+            from nerfpose.datasets.synth_pbr import background_depth, exposure_poses
+
+            world_from_cams = invert_T(cam_from_world)[None]
+            if split == "train" and cfg.blur_px > 0 and len(poses) > 1:
+                bw, bh = self.board.size_mm
+                pts = np.array([[0.0, 0.0, 0.0], [bw, 0.0, 0.0], [bw, bh, 0.0], [0.0, bh, 0.0], self.centre_w])
+                world_from_cams = exposure_poses(self.K, poses, i, pts, cfg.blur_px * rng.uniform(0.3, 1.0))
+            occ_idx = [(k, fg.world_from_obj) for k, (_, fg) in zip(occ_lib_idx, occ)]
+            lin = self.pbr.render(world_from_cams, light, occ_idx,
+                                  seed=int(np.random.default_rng([cfg.seed, 20 + _SPLIT_CODE[split], i]).integers(1 << 24)))
+            bg_depth = background_depth(self.K, cam_from_world, self.W, self.H, self.board.centre_mm)
         # exposure
         if split == "train":
             gain = float(np.exp(0.12 * np.sin(2 * np.pi * (i / max(len(poses), 1)) * 1.3 + cfg.seed)
@@ -603,7 +643,7 @@ class _Generator:
         else:
             gain = float(np.exp(rng.uniform(-0.35, 0.3)))
         lin = lin * np.float32(gain)
-        if split == "train" and cfg.blur_px > 0 and len(poses) > 1:
+        if split == "train" and cfg.blur_px > 0 and len(poses) > 1 and self.pbr is None:
             j = min(i + 1, len(poses) - 1)
             k = max(i - 1, 0)
             a = _project(self.K, poses[j], self.centre_w)
@@ -620,11 +660,25 @@ class _Generator:
         frame = rgb
         if self.maps is not None:
             frame = cv2.remap(img, self.maps[0], self.maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        if cfg.jpeg_quality > 0:  # what a camera writing JPEG gives (the pinhole image too)
+            rgb = _jpeg(np.ascontiguousarray(rgb), cfg.jpeg_quality)
+            frame = rgb if self.maps is None else _jpeg(frame, cfg.jpeg_quality)
         cam_from_obj = cam_from_world @ self.board_from_obj
         occ_list = [(rend, cam_from_world @ fg.world_from_obj) for rend, fg in occ]
         gt = view_gt(self.K, self.W, self.H, cam_from_world, cam_from_obj, self.renderer, occ_list,
-                     self.nocs_min, self.nocs_scale, cfg.depth_scale, plane_depth=None if m else plane[2])
+                     self.nocs_min, self.nocs_scale, cfg.depth_scale,
+                     plane_depth=bg_depth if self.pbr is not None else None if m else plane[2])
         return np.ascontiguousarray(rgb), np.ascontiguousarray(frame), gt, cam_from_obj
+
+
+def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
+    """An RGB uint8 image after JPEG encoding at ``quality`` and decoding (deterministic libjpeg)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # pragma: no cover
+        raise RuntimeError("cannot encode JPEG")
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
 
 
 def _project(K, cam_from_world, p):
@@ -691,6 +745,7 @@ def make_capture(out_dir: str | Path, cfg: SynthConfig | None = None,
         bop_io.save_test_targets(gt / "test_targets_bop19.json", targets)
         info = {
             "generator": "nerfpose.datasets.synth",
+            "renderer": cfg.renderer if gen.pbr is None else f"pbr (Mitsuba {gen.pbr.version}, {gen.pbr.variant})",
             "object": gen.obj.name,
             "object_source": gen.obj.source,
             "obj_id": OBJ_ID,

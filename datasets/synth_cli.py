@@ -44,6 +44,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--blur", type=float, default=0.0, metavar="PX", help="largest motion blur in px (default 0)")
     parser.add_argument("--noise", type=float, default=1.0, help="sensor noise scale (default 1; 0 = none)")
     parser.add_argument("--no-shadows", action="store_true", help="do not cast shadows")
+    parser.add_argument("--renderer", default="basic", choices=("basic", "pbr"),
+                        help="basic (ray cast, Lambertian, hard shadows) or pbr (Mitsuba 3 path tracing: area and sky "
+                             "light, soft shadows, inter-reflection, glossy and metal materials; pip install "
+                             "'nerfpose[pbr]'). Default: basic")
+    parser.add_argument("--spp", type=int, default=16, help="pbr: samples per pixel (default 16)")
+    parser.add_argument("--pbr-variant", default="auto", choices=("auto", "llvm_ad_rgb", "scalar_rgb"),
+                        help="pbr: Mitsuba variant (default auto: llvm_ad_rgb where it runs, else scalar_rgb)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="pbr: render threads (default 1; output is byte-identical per seed with 1)")
+    parser.add_argument("--jpeg", type=int, default=0, metavar="QUALITY",
+                        help="pass the frames through JPEG at this quality, 1-100 (default 0: off)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = SynthConfig(object=args.object, mesh_units=args.mesh_units, mesh_up=args.mesh_up, frames=args.frames,
                       test_frames=args.test_frames, trajectory=args.trajectory, width=w, height=h, board=board,
                       occluders=args.occluders, seed=args.seed, distortion=bool(args.distortion),
-                      blur_px=args.blur, noise=args.noise, shadows=not args.no_shadows)
+                      blur_px=args.blur, noise=args.noise, shadows=not args.no_shadows, renderer=args.renderer,
+                      spp=args.spp, pbr_variant=args.pbr_variant, threads=args.threads, jpeg_quality=args.jpeg)
     cfg.check()
     if args.out in ("", "."):
         raise InputError("OUT must be a new or replaceable folder, not the current directory", field="OUT")

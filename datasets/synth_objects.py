@@ -60,6 +60,8 @@ class SynthObject:
         symmetries_discrete: (S, 4, 4) ``obj_from_obj`` transforms (identity not listed).
         symmetries_continuous: list of (axis (3,), offset (3,) mm).
         source: where it came from (``procedural`` or the mesh path).
+        material: its surface for the pbr renderer (``synth_pbr.MATERIALS``: matte, plastic, satin,
+            glaze, metal, chrome); the basic renderer shades every object Lambertian.
     """
 
     name: str
@@ -72,6 +74,7 @@ class SynthObject:
     symmetries_discrete: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     symmetries_continuous: list = field(default_factory=list)
     source: str = "procedural"
+    material: str = "plastic"
 
     @property
     def min_xyz(self) -> np.ndarray:
@@ -238,7 +241,7 @@ def make_blob(subdiv: int = 5) -> SynthObject:
         c = np.where((dd < -1.8)[:, None], np.float32([0.05, 0.05, 0.06]), c)
         return c.astype(np.float32)
 
-    return _procedural("blob", v, f, _vertex_normals(v, f), colour)
+    return _procedural("blob", v, f, _vertex_normals(v, f), colour, material="plastic")
 
 
 def make_dark(subdiv: int = 5) -> SynthObject:
@@ -254,7 +257,7 @@ def make_dark(subdiv: int = 5) -> SynthObject:
         g = 0.095 + 0.018 * low(xyz) + 0.006 * grain(xyz)
         return np.stack([g, g * 0.98, g * 1.06], -1).astype(np.float32)
 
-    return _procedural("dark", v, f, _vertex_normals(v, f), colour)
+    return _procedural("dark", v, f, _vertex_normals(v, f), colour, material="satin")
 
 
 def _box_mesh(size: tuple[float, float, float], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -309,7 +312,7 @@ def make_box(n: int = 24) -> SynthObject:
         return out
 
     syms = np.stack([np.diag([1.0, -1.0, -1.0, 1.0]), np.diag([-1.0, 1.0, -1.0, 1.0]), np.diag([-1.0, -1.0, 1.0, 1.0])])
-    return _procedural("box", v, f, nrm, colour, symmetries_discrete=syms)
+    return _procedural("box", v, f, nrm, colour, symmetries_discrete=syms, material="matte")
 
 
 def _cylinder_mesh(radius: float, z0: float, z1: float, n_theta: int, n_z: int, n_r: int,
@@ -364,7 +367,7 @@ def make_cylinder() -> SynthObject:
         return out.astype(np.float32)
 
     return _procedural("cylinder", v, f, nrm, colour,
-                       symmetries_continuous=[(np.array([0.0, 0.0, 1.0]), np.zeros(3))])
+                       symmetries_continuous=[(np.array([0.0, 0.0, 1.0]), np.zeros(3))], material="metal")
 
 
 def make_thin() -> SynthObject:
@@ -408,7 +411,7 @@ def make_thin() -> SynthObject:
         out[top & (r < radius - 3)] = cols[1]
         return out.astype(np.float32)
 
-    return _procedural("thin", v, f, nrm, colour)
+    return _procedural("thin", v, f, nrm, colour, material="glaze")
 
 
 _MAKERS = {"blob": make_blob, "box": make_box, "cylinder": make_cylinder, "dark": make_dark, "thin": make_thin}

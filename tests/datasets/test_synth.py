@@ -20,11 +20,20 @@ from nerfpose.render import MeshRenderer
 TINY = dict(width=160, height=120)
 
 
-@pytest.fixture(scope="module")
-def cap(tmp_path_factory):
-    """8 capture frames and 6 occluded test views of the blob at 160x120."""
+def renderer_cfg(name: str) -> dict:
+    """SynthConfig fields of a renderer (pbr: few samples per pixel, so each capture takes seconds)."""
+    if name == "pbr":
+        pytest.importorskip("mitsuba", reason="the pbr renderer needs nerfpose[pbr] (Mitsuba 3)")
+        return dict(renderer="pbr", spp=4)
+    return {}
+
+
+@pytest.fixture(scope="module", params=["basic", "pbr"])
+def cap(tmp_path_factory, request):
+    """8 capture frames and 6 occluded test views of the blob at 160x120, by each renderer."""
     out = tmp_path_factory.mktemp("synth") / "cap"
-    return make_capture(out, SynthConfig(frames=8, test_frames=6, occluders=2, seed=3, **TINY))
+    return make_capture(out, SynthConfig(frames=8, test_frames=6, occluders=2, seed=3, **TINY,
+                                         **renderer_cfg(request.param)))
 
 
 def _load_scene(scene: Path):
@@ -116,8 +125,8 @@ def test_mask_depth_nocs_visib_consistent(cap, split):
             table = (np.abs(xy[..., 0] - 140) < 440) & (np.abs(xy[..., 1] - 100) < 340) & ~mask
             assert table.sum() > 0.3 * W * H
             assert np.abs(depth[table] - zp[table]).max() <= c.depth_scale / 2 + 1e-3
-        else:  # occluders only bring surfaces nearer than the plane
-            other = ~mask & (depth > 0)
+        else:  # occluders only bring surfaces nearer than the plane (pbr: or than the room's walls)
+            other = ~mask & (depth > 0) & ((zp > 0) | (cap.info["config"]["renderer"] == "basic"))
             assert np.all(depth[other] <= zp[other] + c.depth_scale)
         # NOCS: normalised model coordinates of the visible surface, 0 elsewhere
         n16 = cv2.imread(str(scene / "nocs" / f"{i:06d}_000000.png"), cv2.IMREAD_UNCHANGED)[..., ::-1]
@@ -214,15 +223,17 @@ def _tree_bytes(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_same_seed_identical_different_seed_differs(tmp_path):
-    cfg = SynthConfig(object="box", frames=3, test_frames=2, occluders=1, width=96, height=72, seed=11)
+@pytest.mark.parametrize("renderer", ["basic", "pbr"])
+def test_same_seed_identical_different_seed_differs(tmp_path, renderer):
+    rcfg = renderer_cfg(renderer)
+    cfg = SynthConfig(object="box", frames=3, test_frames=2, occluders=1, width=96, height=72, seed=11, **rcfg)
     a = make_capture(tmp_path / "a", cfg)
     b = make_capture(tmp_path / "b", cfg)
     ta, tb = _tree_bytes(a.root), _tree_bytes(b.root)
     assert ta.keys() == tb.keys()
     assert [k for k in ta if ta[k] != tb[k]] == []
     c = make_capture(tmp_path / "c", SynthConfig(object="box", frames=3, test_frames=2, occluders=1, width=96,
-                                                 height=72, seed=12))
+                                                 height=72, seed=12, **rcfg))
     tc = _tree_bytes(c.root)
     for i in range(3):
         k = f"capture/frames/{i:06d}.png"
@@ -329,11 +340,12 @@ def test_cli_and_bad_input(tmp_path, capsys):
 # The evaluator on the ground truth
 
 
-@pytest.fixture(scope="module")
-def eval_cap(tmp_path_factory):
+@pytest.fixture(scope="module", params=["basic", "pbr"])
+def eval_cap(tmp_path_factory, request):
     pytest.importorskip("nerfpose.bop_eval.evaluate")
     out = tmp_path_factory.mktemp("synth_eval") / "cap"
-    return make_capture(out, SynthConfig(object="box", frames=1, test_frames=6, occluders=1, seed=8, **TINY))
+    return make_capture(out, SynthConfig(object="box", frames=1, test_frames=6, occluders=1, seed=8, **TINY,
+                                         **renderer_cfg(request.param)))
 
 
 def _gt_results(res, dR=None, dt=None) -> bop_io.Results:

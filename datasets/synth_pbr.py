@@ -38,6 +38,8 @@ thread (the default): the film's sample accumulation is then in a fixed order.
 
 from __future__ import annotations
 
+import atexit
+import gc
 import logging
 import os
 import subprocess
@@ -402,6 +404,15 @@ def _mesh(mi, name: str, V: np.ndarray, F: np.ndarray, N: np.ndarray | None, UV:
 
 _TEXTURES: dict = {}  # (variant, id(image)) -> (image, Mitsuba texture): images come from caches
 _ATLASES: dict = {}  # id(object) -> (object, Atlas)
+
+
+@atexit.register
+def _release() -> None:
+    """Free the cached Mitsuba textures before the JIT shuts down (else it reports them as leaks)."""
+    _TEXTURES.clear()
+    gc.collect()
+    if "drjit" in sys.modules:
+        sys.modules["drjit"].set_log_level(sys.modules["drjit"].LogLevel.Error)
 
 
 def _bitmap_tex(mi, img: np.ndarray):

@@ -59,6 +59,7 @@ VARIANTS = ("auto", "llvm_ad_rgb", "scalar_rgb")
 ROOM_HALF_MM = 1500.0
 WALL_HEIGHT_MM = 1600.0
 LIGHT_SIZE_MM = 300.0
+FIREFLY_CHUNKS = 4  # median of means over this many chunks of the samples (PbrScene.render)
 NEAR_CLIP_MM = 1.0  # Mitsuba starts camera rays on the near plane Z = NEAR_CLIP_MM
 MAX_DEPTH = 4  # path vertices: direct light and two bounces of inter-reflection
 LIGHT_RADIANCE = 26.0  # area light radiance per unit Light.intensity (paper near 0.8 linear in full light)
@@ -78,7 +79,7 @@ def _bsdf(material: str, tex: dict) -> dict:
     elif material == "satin":
         b = {"type": "roughplastic", "alpha": 0.12, "diffuse_reflectance": tex}
     elif material == "glaze":  # glazed ceramic: a smooth clear coat over the colour
-        b = {"type": "roughplastic", "alpha": 0.03, "diffuse_reflectance": tex}
+        b = {"type": "roughplastic", "alpha": 0.05, "diffuse_reflectance": tex}
     elif material == "metal":  # printed tin: the print's colour tints the metal's reflection
         b = {"type": "roughconductor", "material": "Al", "alpha": 0.1, "specular_reflectance": tex}
     elif material == "chrome":
@@ -161,6 +162,9 @@ def _mitsuba(variant: str, threads: int):
     dr.set_thread_count(threads)
     mi.set_log_level(mi.LogLevel.Warn)
     dr.set_log_level(dr.LogLevel.Error)  # not the JIT's "variable leaks" report at exit (Mitsuba's own tables)
+    if not getattr(_release, "registered", False):
+        atexit.register(_release)
+        _release.registered = True
     return mi
 
 
@@ -406,9 +410,9 @@ _TEXTURES: dict = {}  # (variant, id(image)) -> (image, Mitsuba texture): images
 _ATLASES: dict = {}  # id(object) -> (object, Atlas)
 
 
-@atexit.register
 def _release() -> None:
-    """Free the cached Mitsuba textures before the JIT shuts down (else it reports them as leaks)."""
+    """Free the cached Mitsuba textures and quieten the JIT before it shuts down (else it reports the
+    variables still alive at exit as leaks). Registered after drjit's own exit handler, so it runs first."""
     _TEXTURES.clear()
     gc.collect()
     if "drjit" in sys.modules:
@@ -597,23 +601,37 @@ class PbrScene:
     def render(self, world_from_cams: np.ndarray, light, occ: list[tuple[int, np.ndarray]], seed: int) -> np.ndarray:
         """Linear RGB (H, W, 3) float32 radiance of the view, averaged over the sub-frame poses.
 
+        The ``spp`` samples are split into ``FIREFLY_CHUNKS`` chunks (when ``spp`` >= 4 per chunk), each
+        covering every sub-frame pose; per pixel the two chunks of median brightness are averaged
+        (median of means): the rare paths that reach the small light through a glossy or metal surface
+        (caustics, "fireflies") would otherwise leave isolated bright specks at these sample counts.
+
         Args:
-            world_from_cams: (n, 4, 4) camera poses over the exposure (n = 1: no motion blur); the
-                ``spp`` samples are split evenly over them.
+            world_from_cams: (n, 4, 4) camera poses over the exposure (n = 1: no motion blur).
             light: the frame's :class:`Light`. occ: [(library index, world_from_occ (4, 4))].
             seed: the sampler's seed (the image is a function of it).
         """
         mi = self.mi
         self._set_view(light, occ)
         poses = np.asarray(world_from_cams, np.float64).reshape(-1, 4, 4)
-        n = len(poses)
-        spp_each = max(1, self.spp // n)
-        acc = np.zeros((self.H, self.W, 3), np.float64)
-        for k, T in enumerate(poses):
-            self._set_camera(T)
+        n_sub = len(poses)
+        chunks = FIREFLY_CHUNKS if self.spp >= 4 * FIREFLY_CHUNKS else 1
+        n_renders = max(n_sub, chunks)
+        spp_each = max(1, self.spp // n_renders)
+        acc = np.zeros((chunks, self.H, self.W, 3), np.float64)
+        cnt = np.zeros(chunks)
+        for k in range(n_renders):
+            self._set_camera(poses[k % n_sub])
             img = mi.render(self.scene, spp=spp_each, seed=int(seed) * 64 + k)
-            acc += np.asarray(img, np.float64)[..., :3]
-        return (acc / n).astype(np.float32)
+            acc[k % chunks] += np.asarray(img, np.float64)[..., :3]
+            cnt[k % chunks] += 1
+        means = acc / cnt[:, None, None, None]
+        if chunks == 1:
+            return means[0].astype(np.float32)
+        order = np.argsort(means.sum(-1), axis=0, kind="stable")  # (chunks, H, W) by brightness
+        mid = order[chunks // 2 - 1: chunks // 2 + 1]
+        picked = np.take_along_axis(means, mid[..., None], axis=0)
+        return picked.mean(0).astype(np.float32)
 
     def _set_camera(self, world_from_cam: np.ndarray) -> None:
         """Place the sensor at ``world_from_cam`` and the scene's geometry for it.

@@ -35,6 +35,10 @@ NOCS: ``nocs = (xyz_obj - nocs_min_mm) / nocs_scale_mm`` per axis, where ``nocs_
 mask_visib pixels only (0 elsewhere; read it together with mask_visib). The mapping is also in
 synth_info.json (``nocs``).
 
+Renderers (``SynthConfig.renderer``): ``basic`` (:mod:`nerfpose.datasets.synth_scene`) or ``pbr``
+(:mod:`nerfpose.datasets.synth_pbr`: Mitsuba 3 path tracing of the same scene in a room, with the room's
+walls in the GT depth); the trajectory, object, board, lights, occluders and GT are shared.
+
 Ground truth is rendered with :class:`nerfpose.render.MeshRenderer` at OpenCV pixel centres from the
 very vertices written to ``models/obj_000001.ply`` (float32) and the very poses written to
 ``scene_gt.json``; rendering them again gives the masks exactly.

@@ -63,6 +63,8 @@ def test_board_corners_and_capture_poses(tmp_path):
     from nerfpose.capture.board import charuco_corners_mm, make_cv_board
     from nerfpose.geometry import project_points
 
+    if sp.pick_variant("auto") != "llvm_ad_rgb":
+        pytest.skip("640x480 path tracing takes minutes with scalar_rgb (no working llvm_ad_rgb variant here)")
     res = make_capture(tmp_path / "c", SynthConfig(object="dark", frames=4, test_frames=0, seed=2, renderer="pbr",
                                                    spp=4))
     det = cv2.aruco.CharucoDetector(make_cv_board(_board(res)))

@@ -72,12 +72,12 @@ from nerfpose.geometry import invert_T, look_at, make_T
 log = logging.getLogger(__name__)
 
 TRAJECTORIES = ("hemisphere", "turntable", "handheld")
-RENDERERS = ("basic", "pbr")
 SCENE_ID = 1
 OBJ_ID = 1
 VISIB_DELTA_MM = 15.0
 DEFAULT_DISTORTION = (-0.12, 0.06, 0.0008, -0.0005, 0.0)
 _SPLIT_CODE = {"train": 0, "test": 1}
+RENDERERS = ("basic", "pbr")
 
 
 @dataclass

@@ -621,7 +621,8 @@ class PbrScene:
         acc = np.zeros((chunks, self.H, self.W, 3), np.float64)
         cnt = np.zeros(chunks)
         for k in range(n_renders):
-            self._set_camera(poses[k % n_sub])
+            if k == 0 or n_sub > 1:  # one pose: the scene is placed once for all chunks
+                self._set_camera(poses[k % n_sub])
             img = mi.render(self.scene, spp=spp_each, seed=int(seed) * 64 + k)
             acc[k % chunks] += np.asarray(img, np.float64)[..., :3]
             cnt[k % chunks] += 1

@@ -24,6 +24,12 @@ the HELD_OUT ones (other objects and seeds, not looked at while choosing). Per c
 the whole board in view and how many of them were kept, rotation / translation error of the kept
 frames (median, max), ChArUco corners per frame (recovered ones among them) and the drop reasons;
 recorded in benchmarks/RESULTS.md ("capture presets").
+
+``--presets --renderer pbr``: the same table on physically based captures (``nerfpose synth --renderer
+pbr``, one thread, ~10 s per 640x480 frame), for the captures of ``--captures`` (default PBR_HELD_OUT:
+objects and seeds nobody tuned capture or the PBR look on), ``--preset-frames`` frames each; recorded
+as "capture presets (pbr)". ``--synth-only`` only synthesises the captures (to render them in two
+processes sharing ``--work``; a later run without it reuses them, captures and records).
 """
 
 from __future__ import annotations
@@ -93,6 +99,11 @@ SHARED = Path(os.environ.get("NERFPOSE_SHARED_DATA", Path(__file__).resolve().pa
 TUNING = [("blob", 0), ("box", 1), ("cylinder", 5), ("dark", 6)]
 HELD_OUT = [("thin", 7), ("pyrender_fuze_bottle/fuze.obj", 8)]
 PRESETS = [("handheld_far", 24), ("hemisphere", 30)]
+# PBR captures (object, seed, trajectory, size): none of these objects/seeds was used to tune capture
+# (TUNING, HELD_OUT above) or the PBR renderer's look (seeds 1-3).
+PBR_HELD_OUT = [("box", 11, "handheld_far", "640x480"), ("box", 11, "hemisphere", "640x480"),
+                ("dark", 12, "handheld_far", "640x480"), ("dark", 12, "hemisphere", "640x480"),
+                ("thin", 13, "handheld_far", "1280x720"), ("thin", 13, "hemisphere", "1280x720")]
 SIZES = [(640, 480), (1280, 720)]
 
 
@@ -112,53 +123,82 @@ def board_in_view(gt_scene: Path, cap: Path) -> dict[int, bool]:
     return out
 
 
-def preset_figures(work: Path) -> None:
-    """The issue-30 table: presets x sizes x (tuning, held-out) captures."""
+def preset_captures(renderer: str, captures: list[str] | None, frames: int | None) -> list[tuple]:
+    """(split, object, seed, trajectory, (W, H), frames) of the preset table for ``renderer``.
+
+    basic: TUNING and HELD_OUT x PRESETS x SIZES (frames per preset, or ``frames``); pbr: ``captures``
+    ("object:seed:trajectory:WxH" each; default PBR_HELD_OUT), all held out, ``frames`` (default 12) each.
+    """
+    if renderer == "basic" and not captures:
+        return [(split, obj, seed, traj, (W, H), frames or n) for split, sets in (("tuning", TUNING), ("held-out", HELD_OUT))
+                for obj, seed in sets for traj, n in PRESETS for W, H in SIZES]
+    spec = [c.split(":") for c in captures] if captures else [(o, str(s), t, z) for o, s, t, z in PBR_HELD_OUT]
+    out = []
+    for c in spec:
+        if len(c) != 4:
+            raise SystemExit(f"--captures wants object:seed:trajectory:WxH, got {':'.join(c)!r}")
+        W, H = (int(v) for v in c[3].split("x"))
+        out.append(("held-out", c[0], int(c[1]), c[2], (W, H), frames or 12))
+    return out
+
+
+def preset_figures(work: Path, renderer: str = "basic", captures: list[str] | None = None,
+                   frames: int | None = None, synth_only: bool = False) -> None:
+    """The issue-30 table: presets x sizes x (tuning, held-out) captures, rendered by ``renderer``."""
     from collections import Counter
 
     from results import record
 
     rows = []
     agg = {"tuning": [], "held-out": []}
-    for split, sets in (("tuning", TUNING), ("held-out", HELD_OUT)):
-        for obj, seed in sets:
-            mesh = obj.endswith((".obj", ".ply"))
-            if mesh and not (SHARED / obj).is_file():
-                print(f"skipped {obj}: {SHARED / obj} not present")
-                continue
-            name = Path(obj).stem if mesh else obj
-            for traj, frames in PRESETS:
-                for W, H in SIZES:
-                    root = work / f"{name}_{seed}_{traj}_{W}x{H}"
-                    if not (root / "capture").exists():
-                        make_capture(root, SynthConfig(object=str(SHARED / obj) if mesh else obj,
-                                                       mesh_units="m" if mesh else "mm", frames=frames,
-                                                       test_frames=0, seed=seed, trajectory=traj, width=W, height=H))
-                    cap = root / "capture"
-                    gts = root / "gt" / "train" / "000001"
-                    t0 = time.perf_counter()
-                    rep = run_capture(CaptureConfig(input=cap / "frames", out=root / "scene", board=cap / "board.yaml",
-                                                    camera=cap / "camera.json"))
-                    dt = time.perf_counter() - t0
-                    rot, tr, n = pose_errors(root / "scene", gts)
-                    sc = load_scene_camera(root / "scene" / "scene_camera.json")
-                    inview = board_in_view(gts, cap)
-                    n_in = sum(inview.values())
-                    kept_in = sum(1 for i in sc if inview.get(i))
-                    fr = rep["frames"]
-                    nc = np.mean([f["n_corners"] for f in fr])
-                    nrec = np.mean([f["n_recovered"] for f in fr])
-                    drops = dict(Counter(f["reason"] for f in fr if not f["kept"]))
-                    # the keep rule's prediction against the truth: measured error / predicted RMS error
-                    gt = load_scene_camera(gts / "scene_camera.json")
-                    pred = {f["index"]: f["rot_std_deg"] for f in fr if f["kept"] and f["rot_std_deg"]}
-                    ratio = np.array([rotation_angle_deg(sc[i].R_w2c, gt[i].R_w2c) / pred[i] for i in sc if i in pred])
-                    agg[split].append((rot, tr, n_in, kept_in, ratio))
-                    rows.append(f"| {split} | {name} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
-                                f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | "
-                                f"{nc:.1f} ({nrec:.1f}) | {np.median(ratio):.2f} / {ratio.max():.2f} | {drops or '-'} | "
-                                f"{dt:.0f} |")
-                    print(rows[-1], flush=True)
+    t_synth = []
+    for split, obj, seed, traj, (W, H), n_frames in preset_captures(renderer, captures, frames):
+        mesh = obj.endswith((".obj", ".ply"))
+        if mesh and not (SHARED / obj).is_file():
+            print(f"skipped {obj}: {SHARED / obj} not present")
+            continue
+        name = Path(obj).stem if mesh else obj
+        root = work / (f"{name}_{seed}_{traj}_{W}x{H}" if renderer == "basic"
+                       else f"{name}_{seed}_{traj}_{W}x{H}_{renderer}_{n_frames}")
+        if not (root / "gt" / "synth_info.json").exists():
+            t0 = time.process_time()
+            make_capture(root, SynthConfig(object=str(SHARED / obj) if mesh else obj,
+                                           mesh_units="m" if mesh else "mm", frames=n_frames,
+                                           test_frames=0, seed=seed, trajectory=traj, width=W, height=H,
+                                           renderer=renderer))
+            t_synth.append(f"{name} s{seed} {traj} {W}x{H}: {(time.process_time() - t0) / n_frames:.1f}")
+            print(f"synthesised {root.name}: {t_synth[-1]} s CPU/frame", flush=True)
+        if synth_only:
+            continue
+        cap = root / "capture"
+        gts = root / "gt" / "train" / "000001"
+        t0 = time.perf_counter()
+        rep = run_capture(CaptureConfig(input=cap / "frames", out=root / "scene", board=cap / "board.yaml",
+                                        camera=cap / "camera.json"))
+        dt = time.perf_counter() - t0
+        rot, tr, n = pose_errors(root / "scene", gts)
+        sc = load_scene_camera(root / "scene" / "scene_camera.json")
+        inview = board_in_view(gts, cap)
+        n_in = sum(inview.values())
+        kept_in = sum(1 for i in sc if inview.get(i))
+        fr = rep["frames"]
+        nc = np.mean([f["n_corners"] for f in fr])
+        nrec = np.mean([f["n_recovered"] for f in fr])
+        drops = dict(Counter(f["reason"] for f in fr if not f["kept"]))
+        # the keep rule's prediction against the truth: measured error / predicted RMS error
+        gt = load_scene_camera(gts / "scene_camera.json")
+        pred = {f["index"]: f["rot_std_deg"] for f in fr if f["kept"] and f["rot_std_deg"]}
+        ratio = np.array([rotation_angle_deg(sc[i].R_w2c, gt[i].R_w2c) / pred[i] for i in sc if i in pred])
+        agg[split].append((rot, tr, n_in, kept_in, ratio))
+        rows.append(f"| {split} | {name} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
+                    f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | "
+                    f"{nc:.1f} ({nrec:.1f}) | {np.median(ratio):.2f} / {ratio.max():.2f} | {drops or '-'} | "
+                    f"{dt:.0f} |")
+        print(rows[-1], flush=True)
+        for f in fr:
+            if not f["kept"]:
+                print(f"  dropped frame {f['index']} (whole board in view: {inview.get(f['index'])}): "
+                      f"{f['reason']}: {f.get('why')}", flush=True)
     lines = ["| set | object | trajectory | size | whole-board frames kept | all kept | rot med deg | rot max deg "
              "| tr med mm | tr max mm | corners/frame (recovered) | rot err / predicted RMS (med / max) | dropped | s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""]
@@ -175,12 +215,22 @@ def preset_figures(work: Path) -> None:
                      f"(<= 0.3), worst kept {r.max():.3f} deg (<= 0.5); rotation error / predicted RMS error: median "
                      f"{np.median(q):.2f}, 99th percentile {np.percentile(q, 99):.2f}, max {q.max():.2f} (the keep rule "
                      "bounds 3x the predicted RMS)")
-    lines.append(f"- tuning = {TUNING}, held-out = {HELD_OUT} (object, seed; the mesh under ../shared/data); "
-                 "cylinder s5 / dark s6 were held out first and are tuning since the 2x re-detection was added "
-                 "after looking at them; known intrinsics; seconds = capture only, under load (2 shared cores)")
+    if synth_only:
+        return
+    if renderer == "basic" and not captures:
+        lines.append(f"- tuning = {TUNING}, held-out = {HELD_OUT} (object, seed; the mesh under ../shared/data); "
+                     "cylinder s5 / dark s6 were held out first and are tuning since the 2x re-detection was added "
+                     "after looking at them; known intrinsics; seconds = capture only, under load (2 shared cores)")
+    else:
+        held = ("every capture held out: objects and seeds used neither to tune capture (blob s0, box s1, cylinder "
+                "s5, dark s6, thin s7, fuze s8) nor the PBR look (seeds 1-3)" if not captures
+                else f"captures {captures} (given on the command line)")
+        lines.append(f"- renderer {renderer} (pbr: Mitsuba, SynthConfig's spp, one thread); {held}; known intrinsics; "
+                     "seconds = capture only, under load (2 shared cores)"
+                     + (f"; synthesis s CPU/frame: {'; '.join(t_synth)}" if t_synth else ""))
     body = "\n".join(lines)
     print(body)
-    record("capture presets", body)
+    record("capture presets" if renderer == "basic" and not captures else f"capture presets ({renderer})", body)
 
 
 def calib_errors(K: np.ndarray, Kg: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -199,11 +249,16 @@ def main() -> None:
     ap.add_argument("--colmap-frames", type=int, default=20)
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--presets", action="store_true", help="the trajectory-preset table (see above) instead")
+    ap.add_argument("--renderer", choices=("basic", "pbr"), default="basic", help="--presets: synth renderer")
+    ap.add_argument("--captures", nargs="+", default=None,
+                    help="--presets: object:seed:trajectory:WxH each (pbr default: PBR_HELD_OUT)")
+    ap.add_argument("--preset-frames", type=int, default=None, help="--presets: frames per capture")
+    ap.add_argument("--synth-only", action="store_true", help="--presets: only synthesise the captures")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="capture_bench_"))
     work.mkdir(parents=True, exist_ok=True)
     if args.presets:
-        preset_figures(work)
+        preset_figures(work, args.renderer, args.captures, args.preset_frames, args.synth_only)
         return
     all_rot, all_tr, worst = [], [], 0.0
     f_err, pp_err, rows = [], [], []

@@ -27,7 +27,7 @@ recorded in benchmarks/RESULTS.md ("capture presets").
 
 ``--presets --renderer pbr``: the same table on physically based captures (``nerfpose synth --renderer
 pbr``, one thread, ~10 s per 640x480 frame), for the captures of ``--captures`` (default PBR_HELD_OUT:
-objects and seeds nobody tuned capture or the PBR look on), ``--preset-frames`` frames each; recorded
+objects and seeds nobody tuned capture or the PBR look on, 8-12 frames each); recorded
 as "capture presets (pbr)". ``--synth-only`` only synthesises the captures (to render them in two
 processes sharing ``--work``; a later run without it reuses them, captures and records).
 """
@@ -101,9 +101,10 @@ HELD_OUT = [("thin", 7), ("pyrender_fuze_bottle/fuze.obj", 8)]
 PRESETS = [("handheld_far", 24), ("hemisphere", 30)]
 # PBR captures (object, seed, trajectory, size): none of these objects/seeds was used to tune capture
 # (TUNING, HELD_OUT above) or the PBR renderer's look (seeds 1-3).
-PBR_HELD_OUT = [("box", 11, "handheld_far", "640x480"), ("box", 11, "hemisphere", "640x480"),
-                ("dark", 12, "handheld_far", "640x480"), ("dark", 12, "hemisphere", "640x480"),
-                ("thin", 13, "handheld_far", "1280x720"), ("thin", 13, "hemisphere", "1280x720")]
+# Frames per capture: few (a PBR 1280x720 frame takes ~1 min wall on a loaded core).
+PBR_HELD_OUT = [("box", 11, "handheld_far", "640x480", 12), ("box", 11, "hemisphere", "640x480", 12),
+                ("dark", 12, "handheld_far", "640x480", 12), ("dark", 12, "hemisphere", "640x480", 12),
+                ("thin", 13, "handheld_far", "1280x720", 12), ("thin", 13, "hemisphere", "1280x720", 8)]
 SIZES = [(640, 480), (1280, 720)]
 
 
@@ -127,18 +128,19 @@ def preset_captures(renderer: str, captures: list[str] | None, frames: int | Non
     """(split, object, seed, trajectory, (W, H), frames) of the preset table for ``renderer``.
 
     basic: TUNING and HELD_OUT x PRESETS x SIZES (frames per preset, or ``frames``); pbr: ``captures``
-    ("object:seed:trajectory:WxH" each; default PBR_HELD_OUT), all held out, ``frames`` (default 12) each.
+    ("object:seed:trajectory:WxH[:frames]" each; default PBR_HELD_OUT), all held out, ``frames`` (default
+    12) each unless the capture names its own (PBR_HELD_OUT does).
     """
     if renderer == "basic" and not captures:
         return [(split, obj, seed, traj, (W, H), frames or n) for split, sets in (("tuning", TUNING), ("held-out", HELD_OUT))
                 for obj, seed in sets for traj, n in PRESETS for W, H in SIZES]
-    spec = [c.split(":") for c in captures] if captures else [(o, str(s), t, z) for o, s, t, z in PBR_HELD_OUT]
+    spec = [c.split(":") for c in captures] if captures else [(o, str(s), t, z, str(n)) for o, s, t, z, n in PBR_HELD_OUT]
     out = []
     for c in spec:
-        if len(c) != 4:
-            raise SystemExit(f"--captures wants object:seed:trajectory:WxH, got {':'.join(c)!r}")
+        if len(c) not in (4, 5):
+            raise SystemExit(f"--captures wants object:seed:trajectory:WxH[:frames], got {':'.join(c)!r}")
         W, H = (int(v) for v in c[3].split("x"))
-        out.append(("held-out", c[0], int(c[1]), c[2], (W, H), frames or 12))
+        out.append(("held-out", c[0], int(c[1]), c[2], (W, H), int(c[4]) if len(c) == 5 else frames or 12))
     return out
 
 
@@ -251,7 +253,7 @@ def main() -> None:
     ap.add_argument("--presets", action="store_true", help="the trajectory-preset table (see above) instead")
     ap.add_argument("--renderer", choices=("basic", "pbr"), default="basic", help="--presets: synth renderer")
     ap.add_argument("--captures", nargs="+", default=None,
-                    help="--presets: object:seed:trajectory:WxH each (pbr default: PBR_HELD_OUT)")
+                    help="--presets: object:seed:trajectory:WxH[:frames] each (pbr default: PBR_HELD_OUT)")
     ap.add_argument("--preset-frames", type=int, default=None, help="--presets: frames per capture")
     ap.add_argument("--synth-only", action="store_true", help="--presets: only synthesise the captures")
     args = ap.parse_args()

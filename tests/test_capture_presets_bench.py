@@ -24,14 +24,15 @@ def test_basic_default_is_tuning_and_held_out_x_presets_x_sizes():
 
 def test_pbr_default_is_held_out_on_both_presets_and_sizes():
     caps = bench.preset_captures("pbr", None, None)
-    assert all(c[0] == "held-out" and c[5] == 12 for c in caps)
+    assert all(c[0] == "held-out" and 1 <= c[5] <= 16 for c in caps)
     assert not {(c[1], c[2]) for c in caps} & _TUNED and all(c[2] not in (1, 2, 3) for c in caps)
     assert {c[3] for c in caps} == {"handheld_far", "hemisphere"}
     assert {c[4] for c in caps} == {(640, 480), (1280, 720)}
 
 
 def test_captures_argument_parsed_and_checked():
-    caps = bench.preset_captures("pbr", ["box:21:handheld_far:1280x720"], 5)
-    assert caps == [("held-out", "box", 21, "handheld_far", (1280, 720), 5)]
+    caps = bench.preset_captures("pbr", ["box:21:handheld_far:1280x720", "dark:22:hemisphere:640x480:9"], 5)
+    assert caps == [("held-out", "box", 21, "handheld_far", (1280, 720), 5),
+                    ("held-out", "dark", 22, "hemisphere", (640, 480), 9)]
     with pytest.raises(SystemExit, match="object:seed:trajectory:WxH"):
         bench.preset_captures("pbr", ["box:21:1280x720"], None)

@@ -17,6 +17,16 @@ Also: the centre ablation (initial object centre 20 mm off) and the frame-rule c
         [--lego-iters 2000] [--lego-set w_tv=2e-3 ...]   (the same for the lego fit)
 
 The lego subset alone: ``--objects --no-ablation --no-frame-check --lego``.
+
+Concave objects (``--concave``: ``cup`` and ``bowl`` captured from 45-65 deg elevation, seed 0 the tuning
+capture, seeds 1 and 2 held out; ``--split`` adds the same measures to any object): the chamfer split into
+the part the masks decide (outline) and the part inside every silhouette, the volume wrongly filled as a
+share of the cavity's (inside the convex hull, and above the opening), the same for the masks' visual
+hull, and the exported NOCS maps' error on the pixels that see inside the silhouette
+(:func:`concave_metrics`, :func:`nocs_inside_error`). ``--record NAME`` writes the tables into
+benchmarks/RESULTS.md.
+
+    python benchmarks/reconstruct_quality.py --concave --record "reconstruct_quality: concave"
 """
 
 from __future__ import annotations
@@ -138,6 +148,192 @@ def chamfer_mm(v_a, f_a, v_b, f_b, n: int = 30000, seed: int = 0, to_surface: bo
     return 0.5 * (dist(pa, v_b, f_b).mean() + dist(pb, v_a, f_a).mean())
 
 
+#: Width (mm) of the band around the GT surface that counts as "on the surface" in the concave measures:
+#: GT surface points within it of the masks' visual hull are seen by the masks; filled volume closer
+#: than it to the GT surface is an outline error, not a wrongly filled cavity.
+SPLIT_TAU_MM = 1.0
+
+
+def _o3d_scene(v, f):
+    import open3d as o3d
+
+    sc = o3d.t.geometry.RaycastingScene()
+    sc.add_triangles(o3d.core.Tensor(np.asarray(v, np.float32)), o3d.core.Tensor(np.asarray(f, np.uint32)))
+    return sc
+
+
+def _occupancy(v, f, pts: np.ndarray) -> np.ndarray:
+    """Bool (P,): points (P, 3) inside the closed mesh (v, f) (ray parity, 3 rays voting)."""
+    import open3d as o3d
+
+    sc = _o3d_scene(v, f)
+    return sc.compute_occupancy(o3d.core.Tensor(np.asarray(pts, np.float32)), nthreads=1, nsamples=3).numpy() > 0.5
+
+
+def _gt_solid_mesh(v, f):
+    """The GT mesh with its vertices merged (procedural objects repeat the vertices of their seams, which
+    leaves ray parity undefined along them)."""
+    import trimesh
+
+    m = trimesh.Trimesh(v, f, process=False)
+    m.merge_vertices()
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def concave_metrics(v_rec: np.ndarray, f_rec: np.ndarray, gt_mesh, masks: np.ndarray, K: np.ndarray,
+                    cam_from_gtobj: np.ndarray, diameter: float, voxel_mm: float = 0.8, n: int = 30000,
+                    tau: float = SPLIT_TAU_MM) -> dict:
+    """Where the reconstruction (v_rec (V, 3) mm in the GT model frame, f_rec) departs from the GT model,
+    split into what the masks decide and what they cannot.
+
+    The visual hull ``VH`` of the training masks (K (N, 3, 3), cam_from_gtobj (N, 4, 4), masks (N, H, W))
+    is computed on a ``voxel_mm`` grid in the GT model frame. A GT surface point is *seen by the masks*
+    (outline) when it lies within ``tau`` of VH's boundary, else *inside the silhouette* (cavities, the
+    inside of a handle's loop, dents). A reconstructed surface point is inside the silhouette when it
+    lies in VH but more than ``tau`` outside the GT solid (a lid over a cavity, the dome the masks leave
+    above an opening); otherwise it takes the class of its nearest GT sample. Chamfers (% of
+    ``diameter``, to the other mesh's triangles): ``chamfer_outline_pct`` / ``chamfer_inside_pct``, the
+    mean of the two one-sided means over that class's points (nan when a class has under 1 % of either
+    mesh's points), with their point fractions.
+
+    Wrongly filled volume: reconstructed solid more than ``tau`` outside the GT solid, as a share (%) of
+    the cavity's volume (convex hull of the GT minus the GT solid, less its ``tau`` band): in all
+    (``filled_pct``), inside the convex hull (``filled_cavity_pct``: the cavity itself) and outside it
+    (``filled_above_pct``: over the opening); ``hull_filled_pct``: the same for the visual hull itself
+    (what the masks alone leave). ``cavity_ml``: the cavity's volume (ml).
+    """
+    from scipy import ndimage
+    from scipy.spatial import ConvexHull, Delaunay, cKDTree
+
+    from nerfpose.reconstruct.field import visual_hull
+
+    vg, fg = _gt_solid_mesh(gt_mesh.vertices, gt_mesh.faces)
+    lo = np.minimum(vg.min(0), v_rec.min(0)) - 4 * voxel_mm
+    hi = np.maximum(vg.max(0), v_rec.max(0)) + 4 * voxel_mm
+    n_max = int(np.ceil((hi - lo).max() / voxel_mm)) + 1
+    vh, glo, ghi = visual_hull(masks, K, cam_from_gtobj, lo, hi, n_max=n_max, tolerance=0, dilate_px=0)
+    nz, ny, nx = vh.shape
+    vox = float((ghi - glo)[0] / (nx - 1))
+    zz, yy, xx = np.meshgrid(*(np.arange(k) for k in (nz, ny, nx)), indexing="ij")
+    pts = glo + np.stack([xx, yy, zz], -1).reshape(-1, 3) * vox
+    gt_in = _occupancy(vg, fg, pts).reshape(vh.shape)
+    rec_in = _occupancy(v_rec, f_rec, pts).reshape(vh.shape)
+    hull = Delaunay(vg[ConvexHull(vg).vertices]).find_simplex(pts).reshape(vh.shape) >= 0
+    d_out = ndimage.distance_transform_edt(~gt_in) * vox  # distance outside the GT solid
+    far = d_out > tau
+    cavity = hull & far
+    wrong = rec_in & far
+    cav = max(int(cavity.sum()), 1)
+    out = {"cavity_ml": float(cavity.sum()) * vox ** 3 / 1000, "filled_pct": 100 * float(wrong.sum()) / cav,
+           "filled_cavity_pct": 100 * float((wrong & hull).sum()) / cav,
+           "filled_above_pct": 100 * float((wrong & ~hull).sum()) / cav,
+           "hull_filled_pct": 100 * float((vh & far).sum()) / cav}
+    # Chamfer split.
+    import trimesh
+
+    rs = np.random.RandomState(0)
+    pg = trimesh.sample.sample_surface(trimesh.Trimesh(vg, fg, process=False), n, seed=rs)[0]
+    pr = trimesh.sample.sample_surface(trimesh.Trimesh(v_rec, f_rec, process=False), n, seed=rs)[0]
+    import open3d as o3d
+
+    d_g = _o3d_scene(v_rec, f_rec).compute_distance(o3d.core.Tensor(pg.astype(np.float32)), nthreads=1).numpy()
+    d_r = _o3d_scene(vg, fg).compute_distance(o3d.core.Tensor(pr.astype(np.float32)), nthreads=1).numpy()
+
+    def at(grid, p):
+        ijk = np.clip(np.round((p - glo) / vox).astype(int), 0, np.array([nx, ny, nz]) - 1)
+        return grid[ijk[:, 2], ijk[:, 1], ijk[:, 0]]
+
+    d_vh = ndimage.distance_transform_edt(vh) * vox  # depth inside the visual hull
+    g_inside = at(d_vh, pg) > tau + 0.5 * vox
+    r_inside = (at(vh, pr) & (at(d_out, pr) > tau)) | (~(at(d_out, pr) > tau) & g_inside[cKDTree(pg).query(pr)[1]])
+    for name, gsel, rsel in (("outline", ~g_inside, ~r_inside), ("inside", g_inside, r_inside)):
+        ok = gsel.mean() >= 0.01 and rsel.mean() >= 0.01
+        out[f"chamfer_{name}_pct"] = float(100 * 0.5 * (d_g[gsel].mean() + d_r[rsel].mean()) / diameter) if ok \
+            else float("nan")
+        out[f"frac_{name}_gt"], out[f"frac_{name}_rec"] = float(gsel.mean()), float(rsel.mean())
+    out["chamfer_all_pct"] = float(100 * 0.5 * (d_g.mean() + d_r.mean()) / diameter)
+    out["_vh"] = {"vh": vh, "lo": glo, "vox": vox}
+    return out
+
+
+def evaluate_concave(cap: Path, out: Path, train_ids: list[int]) -> dict:
+    """:func:`concave_metrics` and :func:`nocs_inside_error` of the reconstruction ``nerfpose reconstruct``
+    wrote into ``out`` from the synthetic capture ``cap`` (its training frames ``train_ids``), read back
+    from the files (mesh, pseudo-GT, field weights)."""
+    from types import SimpleNamespace
+
+    from nerfpose.reconstruct.field import field_from_weights
+
+    scene_dir = cap / "gt" / "train" / "000001"
+    gt_mesh = bop_io.load_ply(cap / "gt" / "models" / "obj_000001.ply")
+    gt_info = bop_io.load_models_info(cap / "gt" / "models" / "models_info.json")[1]
+    pseudo = bop_io.load_scene_gt(out / "train" / "000001" / "scene_gt.json") if (out / "train").is_dir() else \
+        bop_io.load_scene_gt(next(out.rglob("scene_gt.json")))
+    gt = bop_io.load_scene_gt(scene_dir / "scene_gt.json")
+    A, _, _ = alignment(pseudo, gt)
+    m = bop_io.load_ply(next((out / "models").glob("obj_*.ply")))
+    w = torch.load(next((out / "nerf").glob("obj_*[0-9].pt")), map_location="cpu", weights_only=True)
+    model = SimpleNamespace(vertices=np.asarray(m.vertices, np.float64), faces=np.asarray(m.faces),
+                            obj_from_nerf=w["obj_from_nerf"].numpy().astype(np.float64))
+    v = model.vertices @ A[:3, :3].T + A[:3, 3]
+    tr = load_scene(scene_dir, im_ids=train_ids)
+    cam_from_gtobj = np.stack([_T(gt[i][0]) for i in tr.im_ids])
+    cm = concave_metrics(v, model.faces, gt_mesh, tr.mask, tr.K, cam_from_gtobj, gt_info.diameter)
+    vh = cm.pop("_vh")
+    rec = SimpleNamespace(field=field_from_weights(w), s=float(w["s"]))
+    test = load_scene(cap / "gt" / "test" / "000001")
+    cm.update(nocs_inside_error(rec, model, A, gt_mesh, test, np.linalg.inv(_gt_from_board(cap)), vh))
+    return cm
+
+
+def nocs_inside_error(rec, model, gtobj_from_obj: np.ndarray, gt_mesh, test, board_from_gtobj: np.ndarray,
+                      masks_vh: dict) -> dict:
+    """NOCS maps of the reconstruction against the GT model's on the test views, over the pixels whose
+    GT surface point lies inside the silhouette (``masks_vh``: {"vh": bool grid, "lo", "vox"}: deeper than
+    ``SPLIT_TAU_MM`` inside the training masks' visual hull, e.g. a mug's inside).
+
+    The reconstruction's maps are made as ``nerfpose reconstruct`` makes them (the field rendered in the
+    band of the exported mesh's depth; xyz in its canonical frame), mapped into the GT model frame by
+    ``gtobj_from_obj``. Returns the median / p90 error (mm) of the 3D point behind each inside pixel the
+    reconstruction covers, and the share of inside pixels it leaves empty (%)."""
+    from scipy import ndimage
+
+    from nerfpose.render import MeshRenderer
+
+    gt_r = MeshRenderer(gt_mesh.vertices, gt_mesh.faces)
+    rec_r = MeshRenderer(model.vertices, model.faces)
+    vh, glo, vox = masks_vh["vh"], masks_vh["lo"], masks_vh["vox"]
+    d_vh = ndimage.distance_transform_edt(vh) * vox
+    nz, ny, nx = vh.shape
+    W, H = test.size
+    errs, n_in, n_miss = [], 0, 0
+    for i in range(len(test.im_ids)):
+        cam_from_gtobj = test.cam_from_world[i] @ board_from_gtobj
+        g = gt_r.render(test.K[i], cam_from_gtobj, W, H, roi="auto", outputs=("mask", "xyz_obj"))
+        gm, gx = g.full("mask", False), g.full("xyz_obj", 0.0)
+        p = gx[gm]
+        ijk = np.clip(np.round((p - glo) / vox).astype(int), 0, np.array([nx, ny, nz]) - 1)
+        inside = np.zeros_like(gm)
+        inside[gm] = d_vh[ijk[:, 2], ijk[:, 1], ijk[:, 0]] > SPLIT_TAU_MM + 0.5 * vox
+        if not inside.any():
+            continue
+        cam_from_obj = cam_from_gtobj @ gtobj_from_obj
+        depth = rec_r.render(test.K[i], cam_from_obj, W, H, roi="auto").full("depth")
+        img = render_image(rec.field, test.K[i], cam_from_obj @ model.obj_from_nerf, W, H, rec.s, depth_guide=depth,
+                           rgb=False)
+        m = img["mask"] > 0.5
+        xyz = img["xyz"] @ model.obj_from_nerf[:3, :3].T + model.obj_from_nerf[:3, 3]
+        xyz = xyz @ gtobj_from_obj[:3, :3].T + gtobj_from_obj[:3, 3]
+        both = inside & m
+        n_in += int(inside.sum())
+        n_miss += int((inside & ~m).sum())
+        errs.append(np.linalg.norm(xyz[both] - gx[both], axis=-1))
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    return {"nocs_inside_med_mm": float(np.median(e)) if len(e) else float("nan"),
+            "nocs_inside_p90_mm": float(np.percentile(e, 90)) if len(e) else float("nan"),
+            "nocs_inside_missing_pct": 100 * n_miss / max(n_in, 1), "nocs_inside_px": n_in}
+
+
 def _T(g) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = g.R, g.t
@@ -165,15 +361,18 @@ def alignment(pseudo: dict, gt: dict) -> tuple[np.ndarray, float, float]:
 
 
 def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str = "hemisphere",
-               cfg_over: dict | None = None, curve_every: int = 0, tag: str = "", log=print) -> dict:
+               cfg_over: dict | None = None, curve_every: int = 0, tag: str = "", log=print,
+               elevation: tuple[float, float] | None = None, split: bool = False) -> dict:
     from nerfpose.datasets.synth import SynthConfig, make_capture
 
     name = Path(obj).stem if obj not in KNOWN else obj
-    cap = work / f"{name}_{trajectory}_{seed}"
+    el = "" if elevation is None else f"_e{elevation[0]:g}-{elevation[1]:g}"
+    cap = work / f"{name}_{trajectory}{el}_{seed}"
     if not (cap / "gt" / "synth_info.json").is_file():
         units = MESH_UNITS.get(name, "mm") if obj not in KNOWN else "mm"
         make_capture(cap, SynthConfig(object=obj, mesh_units=units, frames=125, test_frames=20,
-                                      trajectory=trajectory, width=320, height=240, seed=seed))
+                                      trajectory=trajectory, width=320, height=240, seed=seed,
+                                      elevation_deg=elevation))
     scene_dir = cap / "gt" / "train" / "000001"
     ids = list(range(125))
     train_ids = [i for i in ids if i % 5]
@@ -268,12 +467,16 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
            "pose_rot_deg": rot_err, "pose_t_pct": t_err / gt_info.diameter * 100,
            "fit_s": wall_fit, "total_s": res.timings["total_s"] - state["eval_s"], "curve": curve,
            "gtobj_from_obj": A, "board_from_obj": m.board_from_obj, "gt_board_from_obj": np.linalg.inv(_gt_from_board(cap)),
-           "warnings": res.warnings, "frame_info": m.frame_info, "mask_renderer": mr_stats}
+           "warnings": res.warnings, "frame_info": m.frame_info, "mask_renderer": mr_stats, "seed": seed}
+    if split:
+        t = time.perf_counter()
+        row.update(evaluate_concave(cap, out, train_ids))
+        log(f"  concave measures ({time.perf_counter() - t:.0f} s): " + fmt_concave(row))
     return row
 
 
 #: Procedural objects of the synth generator; anything else is a mesh file.
-KNOWN = ("blob", "box", "cylinder", "dark", "thin")
+KNOWN = ("blob", "box", "cylinder", "dark", "thin", "cup", "bowl")
 #: Units of the mesh files used here (by file stem).
 MESH_UNITS = {"fuze": "m"}
 
@@ -365,6 +568,31 @@ def run_lego(work: Path, iters: int = LEGO_ITERS, cfg_over: dict | None = None) 
             "fit_s": res.timings["fit_s"], "total_s": res.timings["total_s"]}
 
 
+#: The concave objects of the synth generator (their cavities are inside every silhouette).
+CONCAVE = ("cup", "bowl")
+#: Seeds of the concave set that settings were chosen on; the others are held out.
+CONCAVE_TUNING_SEEDS = (0,)
+CONCAVE_HEADER = ("| object | seed | set | chamfer % | outline % | inside % | filled % (cavity / above) | "
+                  "visual hull filled % | cavity ml | NOCS inside median / p90 mm | NOCS inside empty % | fit s |\n"
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|")
+CONCAVE_NOTE = ("chamfer: to the other mesh's triangles, % of the GT diameter, after the one rigid alignment; outline / "
+                "inside: the part the training masks decide (GT surface within 1 mm of their visual hull's boundary) "
+                "and the part inside every silhouette (the rest, and reconstructed surface inside the visual hull more "
+                "than 1 mm outside the GT solid). filled: reconstructed solid more than 1 mm outside the GT solid, % of "
+                "the cavity's volume (convex hull minus the GT solid, less its 1 mm band), inside the convex hull / above "
+                "it; visual hull filled: the same for the masks' visual hull. NOCS inside: the exported NOCS maps' 3D "
+                "error on the test views' pixels whose GT point is inside the silhouette.")
+
+
+def fmt_concave(r: dict) -> str:
+    s = "tuning" if r.get("seed") in CONCAVE_TUNING_SEEDS else "held-out"
+    return (f"| {r['object']} | {r.get('seed', 0)} | {s} | {r['chamfer_all_pct']:.2f} | {r['chamfer_outline_pct']:.2f} | "
+            f"{r['chamfer_inside_pct']:.2f} | {r['filled_pct']:.1f} ({r['filled_cavity_pct']:.1f} / "
+            f"{r['filled_above_pct']:.1f}) | {r['hull_filled_pct']:.1f} | {r['cavity_ml']:.0f} | "
+            f"{r['nocs_inside_med_mm']:.2f} / {r['nocs_inside_p90_mm']:.2f} | {r['nocs_inside_missing_pct']:.1f} | "
+            f"{r['fit_s']:.0f} |")
+
+
 def fmt_row(r: dict) -> str:
     return (f"{r['object']:>10s} | {r['iou_heldout']:.4f} | {r['psnr_heldout']:5.2f} {r['psnr_interp']:5.2f} "
             f"{r['psnr_mean']:5.2f} {r['psnr_fit_inner']:5.2f} | {r['iou_test']:.4f} | "
@@ -413,7 +641,24 @@ def main(argv=None) -> int:
                     help=f"steps of the lego fit (default {LEGO_ITERS}; --iters is the synthetic captures')")
     ap.add_argument("--lego-set", nargs="*", default=[], help="ReconstructConfig overrides of the lego fit")
     ap.add_argument("--set", nargs="*", default=[], help="ReconstructConfig overrides NAME=VALUE (floats)")
+    ap.add_argument("--elevation", default=None, help="LOW,HIGH camera elevations (deg) of the captures "
+                    "(default: the hemisphere path's 15-75)")
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0], help="capture seeds of each object")
+    ap.add_argument("--split", action="store_true", help="the concave measures for every object (always for "
+                    f"{', '.join(CONCAVE)})")
+    ap.add_argument("--concave", action="store_true", help=f"the concave set: {', '.join(CONCAVE)} at 45-65 deg, "
+                    "seeds 0 (tuning) 1 2 (held out), no ablation or frame check (unless objects/seeds are given)")
+    ap.add_argument("--record", default=None, help="write the final tables into benchmarks/RESULTS.md under "
+                    "this section name")
     args = ap.parse_args(argv)
+    if args.concave:
+        if "--objects" not in (argv or sys.argv):
+            args.objects = list(CONCAVE)
+        if "--seeds" not in (argv or sys.argv):
+            args.seeds = [0, 1, 2]
+        args.elevation = args.elevation or "45,65"
+        args.no_ablation = args.no_frame_check = True
+    elevation = None if args.elevation is None else tuple(float(x) for x in args.elevation.split(","))
     torch.set_num_threads(args.threads)
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="nerfpose_rq_"))
     print(f"work dir {work}; torch threads {args.threads}; load average {os.getloadavg()}")
@@ -425,8 +670,9 @@ def main(argv=None) -> int:
     for o in missing:
         print(f"skipped {o}: not present")
     objects = [o for o in objects if o not in missing]
-    for obj in objects:
-        r = run_object(obj, work, args.iters, curve_every=args.curve_every, cfg_over=over)
+    for obj, seed in [(o, sd) for o in objects for sd in args.seeds]:
+        r = run_object(obj, work, args.iters, seed=seed, curve_every=args.curve_every, cfg_over=over,
+                       elevation=elevation, split=args.split or Path(obj).stem in CONCAVE)
         rows.append(r)
         print(HEADER)
         print(fmt_row(r), flush=True)
@@ -469,6 +715,20 @@ def main(argv=None) -> int:
         st = r.get("mask_renderer", {})
         print(f"{r['object']:>10s} | " + " | ".join(
             f"{k}: {v['ms_median']:.2f} ms {v['iou_min']:.4f} / {v['iou_mean']:.4f}" for k, v in st.items()))
+    split_rows = [r for r in rows if "filled_pct" in r]
+    if split_rows:
+        print("\nconcave measures\n" + CONCAVE_NOTE + "\n" + CONCAVE_HEADER)
+        for r in split_rows:
+            print(fmt_concave(r))
+    if args.record:
+        from results import record
+
+        body = (f"{args.threads} CPU threads, shared machine (load average {os.getloadavg()[0]:.1f}); "
+                f"{args.iters} steps; elevations {args.elevation or '15,75'} deg; settings overrides: {over or 'none'}.\n\n"
+                + "```\n" + HEADER + "\n" + "\n".join(fmt_row(r) + f"  (seed {r.get('seed', 0)})" for r in rows) + "\n```\n")
+        if split_rows:
+            body += "\n" + CONCAVE_NOTE + "\n\n" + CONCAVE_HEADER + "\n" + "\n".join(fmt_concave(r) for r in split_rows) + "\n"
+        record(args.record, body)
     return 0
 
 

@@ -97,6 +97,8 @@ class SynthConfig:
         focal: focal length as a multiple of the image width.
         depth_scale: mm per unit of the depth PNGs.
         object_yaw_deg: yaw of the object on the board (None: drawn from the seed).
+        elevation_deg: (low, high) camera elevations (deg) of the ``hemisphere`` path (its spiral
+            climbs from low to high) and of the test views (None: the path's own, 15-75 deg).
     """
 
     object: str = "blob"
@@ -117,6 +119,7 @@ class SynthConfig:
     focal: float = 0.9
     depth_scale: float = 0.1
     object_yaw_deg: float | None = None
+    elevation_deg: tuple[float, float] | None = None
 
     def check(self) -> None:
         """Raise :class:`InputError` on a bad field."""
@@ -145,6 +148,9 @@ class SynthConfig:
                 raise bad(f"must be a non-negative number, got {v!r}", k)
         if self.focal <= 0.1 or self.depth_scale <= 0:
             raise bad("focal must be > 0.1 and depth_scale > 0", "focal" if self.focal <= 0.1 else "depth_scale")
+        e = self.elevation_deg
+        if e is not None and (len(e) != 2 or not 5 <= float(e[0]) <= float(e[1]) <= 85):
+            raise bad(f"must be (low, high) with 5 <= low <= high <= 85 deg, got {e!r}", "elevation_deg")
         d = self.distortion
         if not isinstance(d, bool):
             arr = np.asarray(d, dtype=float) if isinstance(d, (list, tuple)) else None
@@ -243,13 +249,16 @@ def base_distance(obj: SynthObject, board: BoardSpec, cfg: SynthConfig) -> float
     return max(2.6 * diam * 0.9 / cfg.focal, 0.95 * np.hypot(bw, bh) * 0.9 / cfg.focal, 150.0)
 
 
-def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator) -> np.ndarray:
-    """(n, 4, 4) ``cam_from_world`` of a capture path around ``target`` (world, mm)."""
+def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator,
+                    elevation_deg: tuple[float, float] | None = None) -> np.ndarray:
+    """(n, 4, 4) ``cam_from_world`` of a capture path around ``target`` (world, mm); ``elevation_deg``:
+    the hemisphere spiral's (low, high) elevations (default 15-75)."""
     s = np.linspace(0, 1, n) if n > 1 else np.zeros(1)
     if kind == "hemisphere":
         az0 = rng.uniform(0, 2 * np.pi)
         az = az0 + 2 * 2 * np.pi * s + 0.05 * _smooth(rng, n)
-        el = np.radians(15 + 60 * s + 3 * _smooth(rng, n))
+        e0, e1 = (15.0, 75.0) if elevation_deg is None else (float(elevation_deg[0]), float(elevation_deg[1]))
+        el = np.radians(e0 + (e1 - e0) * s + 3 * _smooth(rng, n) * min(1.0, (e1 - e0) / 60))
         dist = d0 * (1.0 + 0.08 * _smooth(rng, n))
         roll = np.radians(3.0) * _smooth(rng, n)
         jit = 5.0 * np.stack([_smooth(rng, n), _smooth(rng, n), 0.5 * _smooth(rng, n)], -1)
@@ -274,12 +283,17 @@ def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.ra
     return np.stack([_cam_pose(target + jit[i], az[i], el[i], dist[i], roll[i]) for i in range(n)])
 
 
-def make_test_views(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator) -> np.ndarray:
-    """(n, 4, 4) held-out views: independent samples of the capture's view distribution."""
+def make_test_views(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator,
+                    elevation_deg: tuple[float, float] | None = None) -> np.ndarray:
+    """(n, 4, 4) held-out views: independent samples of the capture's view distribution (elevations in
+    ``elevation_deg`` when given)."""
     out = []
     for _ in range(n):
         az = rng.uniform(0, 2 * np.pi)
-        if kind == "turntable":
+        if elevation_deg is not None:
+            lo_e, hi_e = np.radians(np.asarray(elevation_deg, np.float64))
+            el = np.arcsin(rng.uniform(np.sin(lo_e), np.sin(hi_e)))
+        elif kind == "turntable":
             el = np.radians(rng.uniform(25, 45))
         else:
             el = np.arcsin(rng.uniform(np.sin(np.radians(15)), np.sin(np.radians(75))))
@@ -573,9 +587,9 @@ class _Generator:
         self.light_rng_seed = [cfg.seed, 98]
         self.poses = {
             "train": make_trajectory(cfg.trajectory, cfg.frames, self.centre_w, self.d0,
-                                     np.random.default_rng([cfg.seed, 1])),
+                                     np.random.default_rng([cfg.seed, 1]), cfg.elevation_deg),
             "test": make_test_views(cfg.trajectory, cfg.test_frames, self.centre_w, self.d0,
-                                    np.random.default_rng([cfg.seed, 2])),
+                                    np.random.default_rng([cfg.seed, 2]), cfg.elevation_deg),
         }
 
     def render_view(self, split: str, i: int) -> tuple[np.ndarray, np.ndarray, ViewGT, np.ndarray]:

@@ -18,9 +18,12 @@ box        a 70 x 50 x 90 mm box; texture a function of (|x|, |y|, |z|) per face
 cylinder   a 35 mm radius, 100 mm tall can; texture a function of (height, radius) only   continuous (z)
 dark       a low dark "mouse" shape with faint low-contrast texture                      none
 thin       a mug with a thin handle (tube radius 4.5 mm)                                 none
+cup        an open mug (r 40 mm, 90 mm tall, 3 mm wall): a textured cavity and a handle    none
+bowl       an open bowl (120 mm across, 35 mm tall, 3-5 mm wall), textured inside         none
 =========  ============================================================================  ==============
 
-The textures of ``box`` and ``cylinder`` respect the declared symmetries exactly, so the ground-truth
+``cup`` and ``bowl`` are concave: their cavities lie inside every silhouette seen from above, so
+no mask can carve them (the reconstruction benchmark's concave set). The textures of ``box`` and ``cylinder`` respect the declared symmetries exactly, so the ground-truth
 symmetries of ``models_info.json`` are true symmetries of the appearance too.
 """
 
@@ -38,7 +41,7 @@ from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
 
-KNOWN_OBJECTS = ("blob", "box", "cylinder", "dark", "thin")
+KNOWN_OBJECTS = ("blob", "box", "cylinder", "dark", "thin", "cup", "bowl")
 MESH_UNITS = {"mm": 1.0, "m": 1000.0, "cm": 10.0}
 UP_AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
 
@@ -411,7 +414,141 @@ def make_thin() -> SynthObject:
     return _procedural("thin", v, f, nrm, colour)
 
 
-_MAKERS = {"blob": make_blob, "box": make_box, "cylinder": make_cylinder, "dark": make_dark, "thin": make_thin}
+def _lathe(profile: list[tuple[float, float]], n_theta: int, seg: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A closed surface of revolution about z from a profile polyline of (r, z) mm points that starts
+    and ends on the axis (r = 0), traversed so that the solid lies on its left when r points right and
+    z up (outward normals). Each straight segment is split into pieces of about ``seg`` mm and gets its
+    own ring strip (flat normals along it; the rings at shared corners are repeated). The rings on the
+    axis are fans to one vertex. Returns (vertices (V, 3), faces (F, 3), normals (V, 3))."""
+    th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+    ct, st = np.cos(th), np.sin(th)
+    verts, faces, normals = [], [], []
+    n_v = 0
+    for (r0, z0), (r1, z1) in zip(profile[:-1], profile[1:]):
+        k = max(1, int(np.ceil(np.hypot(r1 - r0, z1 - z0) / seg)))
+        s = np.linspace(0, 1, k + 1)
+        rs, zs = r0 + (r1 - r0) * s, z0 + (z1 - z0) * s
+        d = np.array([r1 - r0, z1 - z0]) / np.hypot(r1 - r0, z1 - z0)
+        nr, nz = d[1], -d[0]  # the profile's right-hand normal: outward
+        keep = rs > 1e-9
+        ring = np.stack([rs[keep, None] * ct, rs[keep, None] * st, np.repeat(zs[keep, None], n_theta, 1)], -1)
+        v = ring.reshape(-1, 3)
+        nrm = np.stack([nr * ct, nr * st, np.full(n_theta, nz)], -1)
+        nrm = np.tile(nrm, (int(keep.sum()), 1))
+        f = _grid_faces(n_theta, int(keep.sum()) - 1, offset=n_v, wrap_u=True) if keep.sum() > 1 else np.zeros((0, 3), int)
+        f = f[:, ::-1] if f.size else f
+        pole = []
+        for end, on_axis in ((0, not keep[0]), (-1, not keep[-1])):
+            if not on_axis:
+                continue
+            c = n_v + len(v) + len(pole)
+            pole.append([0.0, 0.0, zs[end]])
+            row = n_v + (np.arange(n_theta) if end == 0 else (int(keep.sum()) - 1) * n_theta + np.arange(n_theta))
+            fan = np.stack([row, np.roll(row, -1), np.full(n_theta, c)], -1)
+            f = np.concatenate([f, fan if end == 0 else fan[:, ::-1]])
+        if pole:
+            v = np.concatenate([v, np.asarray(pole)])
+            nrm = np.concatenate([nrm, np.tile([0.0, 0.0, nz], (len(pole), 1))])
+        verts.append(v)
+        faces.append(f)
+        normals.append(nrm)
+        n_v += len(v)
+    v, f = np.concatenate(verts), np.concatenate(faces)
+    a, b, c = (v[f[:, i]] for i in range(3))
+    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:  # outward winding
+        f = f[:, ::-1]
+    return v, f, np.concatenate(normals)
+
+
+def make_cup() -> SynthObject:
+    """An open mug: outer radius 40 mm, 90 mm tall, 3 mm wall, 6 mm floor, a handle on +x (tube radius
+    5 mm) whose hole is seen through from the side. Outside: bands and waves; inside: diagonal stripes
+    and a dotted floor (a cavity with texture, which photometric consistency can place)."""
+    ro, ri, h, floor = 40.0, 37.0, 90.0, 6.0
+    prof = [(0.0, -h / 2), (ro, -h / 2), (ro, h / 2), (ri, h / 2), (ri, -h / 2 + floor), (0.0, -h / 2 + floor)]
+    bv, bf, bn = _lathe(prof, 128)
+    # Handle: a torus segment in the xz plane whose open ends lie in the wall (centre line at r 38.5).
+    R_major, r_tube, n_arc, n_tube, a_end = 22.0, 5.0, 64, 24, 0.55 * np.pi
+    cx = 0.5 * (ro + ri) - R_major * np.cos(a_end)
+    a = np.linspace(-a_end, a_end, n_arc + 1)
+    p = np.linspace(0, 2 * np.pi, n_tube, endpoint=False)
+    A, P = np.meshgrid(p, a)
+    centre = np.stack([cx + R_major * np.cos(P), np.zeros_like(P), 2.0 + R_major * np.sin(P)], -1)
+    radial = np.stack([np.cos(P), np.zeros_like(P), np.sin(P)], -1)
+    normal = np.cos(A)[..., None] * radial + np.sin(A)[..., None] * np.array([0.0, 1.0, 0.0])
+    hv = (centre + r_tube * normal).reshape(-1, 3)
+    hf = _grid_faces(n_tube, n_arc, offset=len(bv), wrap_u=True)
+    raw = np.concatenate([bv, hv])
+    v = _finish(raw)
+    shift = (raw - v).mean(axis=0).astype(np.float32)
+    f = np.concatenate([bf, hf])
+    nrm = np.concatenate([bn, normal.reshape(-1, 3)])
+    cols = _srgb_palette(["f4f1de", "3d405b", "e07a5f", "81b29a", "f2cc8f", "264653"])
+    waves = _Waves(np.random.default_rng(404), 5, (10.0, 28.0))
+
+    def colour(xyz):
+        xyz = np.asarray(xyz, np.float32) + shift  # body frame: axis x = y = 0, body centre z = 0
+        r = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2)
+        ang = np.arctan2(xyz[:, 1], xyz[:, 0])
+        z = xyz[:, 2]
+        out = np.tile(cols[0], (len(xyz), 1))
+        w = waves(xyz)
+        out[w > 0.5] = cols[3]
+        out[w < -0.7] = cols[1]
+        out[(z > 28) & (z < 34)] = cols[2]
+        inside = (r < ri + 0.5) & (z > -h / 2 + floor - 0.5)
+        st = (np.floor((ang * ri + z) / 7.0) % 3).astype(int)
+        out[inside] = cols[[0, 4, 5]][st[inside]]
+        on_floor = inside & (z < -h / 2 + floor + 0.5)
+        dots = ((xyz[:, 0] % 9.0 - 4.5) ** 2 + (xyz[:, 1] % 9.0 - 4.5) ** 2) < 6.0
+        out[on_floor] = np.where(dots[on_floor, None], cols[2], cols[4])
+        out[(z > h / 2 - 0.5) & (r > ri - 0.5) & (r < ro + 0.5)] = cols[1]  # the rim
+        out[r > ro + 0.05] = np.where((np.abs(z[r > ro + 0.05] - 2.0) < 4.0)[:, None], cols[5], cols[2])  # handle
+        return out.astype(np.float32)
+
+    return _procedural("cup", v, f, nrm, colour)
+
+
+def make_bowl() -> SynthObject:
+    """An open bowl: a spherical shell (outer radius 65 mm, inner 62 mm) cut at a rim 120 mm across,
+    35 mm tall, on a flat foot; textured inside and out."""
+    Ro, Ri, c = 65.0, 62.0, 0.0
+    z_rim = c - 25.0
+    r_rim_o, r_rim_i = float(np.sqrt(Ro ** 2 - 25.0 ** 2)), float(np.sqrt(Ri ** 2 - 25.0 ** 2))
+    z_foot = c - float(np.sqrt(Ro ** 2 - 28.0 ** 2))
+    z_floor = z_foot + 5.0
+    r_floor = float(np.sqrt(Ri ** 2 - (z_floor - c) ** 2))
+    prof = [(0.0, z_foot), (28.0, z_foot)]  # from the foot's centre outwards, up, over the rim, in
+    for r in np.linspace(28.0, r_rim_o, 12)[1:]:
+        prof.append((float(r), float(c - np.sqrt(Ro ** 2 - r ** 2))))
+    prof.append((r_rim_i, z_rim))
+    for r in np.linspace(r_rim_i, r_floor, 12)[1:]:
+        prof.append((float(r), float(c - np.sqrt(Ri ** 2 - r ** 2))))
+    prof.append((0.0, z_floor))
+    v, f, nrm = _lathe(prof, 160)
+    raw = v
+    v = _finish(raw)
+    shift = (raw - v).mean(axis=0).astype(np.float32)
+    cols = _srgb_palette(["fefae0", "bc4749", "386641", "6a994e", "f2e8cf", "1d3557"])
+    waves = _Waves(np.random.default_rng(505), 6, (8.0, 30.0))
+
+    def colour(xyz):
+        xyz = np.asarray(xyz, np.float32) + shift
+        d = np.sqrt(xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + (xyz[:, 2] + c) ** 2)
+        w = waves(xyz)
+        inside = d < 0.5 * (Ro + Ri)
+        out = np.where(inside[:, None], np.where((w > 0.2)[:, None], cols[1], cols[4]),
+                       np.where((w > 0.0)[:, None], cols[2], cols[0])).astype(np.float32)
+        ang = np.arctan2(xyz[:, 1], xyz[:, 0])
+        ring = inside & ((np.floor(ang / (np.pi / 9)) % 2) == 0) & (np.abs(w) < 0.3)
+        out[ring] = cols[5]
+        return out
+
+    return _procedural("bowl", v, f, nrm, colour)
+
+
+_MAKERS = {"blob": make_blob, "box": make_box, "cylinder": make_cylinder, "dark": make_dark, "thin": make_thin,
+           "cup": make_cup, "bowl": make_bowl}
 
 
 @lru_cache(maxsize=8)

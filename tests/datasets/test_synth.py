@@ -265,6 +265,46 @@ def test_objects_and_symmetries():
     assert np.mean(np.any(blob.albedo(None, None, p) != blob.albedo(None, None, flipped), axis=1)) > 0.3
 
 
+def test_concave_objects_are_closed_open_topped_and_textured_inside():
+    """cup and bowl: closed surfaces (after merging seam vertices), outward normals, a cavity that opens
+    upwards (+z), and a texture inside it; the elevation option keeps the capture path in its range."""
+    import trimesh
+
+    from nerfpose.datasets.synth import make_test_views, make_trajectory
+    from nerfpose.datasets.synth_objects import procedural_object
+
+    for name, depth in (("cup", 80.0), ("bowl", 25.0)):
+        o = procedural_object(name)
+        fn = trimesh.Trimesh(o.vertices, o.faces, process=False).face_normals
+        assert np.mean((fn * o.vertex_normals[o.faces].mean(1)).sum(1) > 0) > 0.999  # normals = winding
+        body = trimesh.Trimesh(o.vertices, o.faces)
+        body.merge_vertices()
+        parts = body.split(only_watertight=False)
+        main = max(parts, key=lambda m: len(m.faces))
+        assert main.is_watertight and main.volume > 0
+        assert main.convex_hull.volume > 2.5 * main.volume  # most of the hull is cavity
+        # a vertical ray down the axis from above meets the cavity's floor, deep below the rim
+        top = o.vertices[:, 2].max()
+        import open3d as o3d
+
+        sc = o3d.t.geometry.RaycastingScene()
+        sc.add_triangles(o3d.core.Tensor(np.asarray(main.vertices, np.float32)),
+                         o3d.core.Tensor(np.asarray(main.faces, np.uint32)))
+        t_hit = sc.cast_rays(o3d.core.Tensor(np.float32([[0.0, 0.0, top + 10, 0.0, 0.0, -1.0]])))["t_hit"].numpy()
+        assert float(t_hit[0]) - 10 > depth
+        inside = (np.hypot(o.vertices[:, 0], o.vertices[:, 1]) < 0.8 * np.abs(o.vertices[:, :2]).max()) & \
+            (o.vertices[:, 2] > o.vertices[:, 2].min() + 8)
+        assert o.vertex_colors[inside].std() > 20
+    rng = np.random.default_rng(0)
+    T = make_trajectory("hemisphere", 40, np.zeros(3), 400.0, rng, elevation_deg=(45.0, 65.0))
+    T = np.concatenate([T, make_test_views("hemisphere", 20, np.zeros(3), 400.0, rng, (45.0, 65.0))])
+    eye = np.stack([-R.T @ t for R, t in zip(T[:, :3, :3], T[:, :3, 3])])
+    el = np.degrees(np.arcsin(-eye[:, 2] / np.linalg.norm(eye, axis=1)))
+    assert el.min() > 40 and el.max() < 70 and el.max() - el.min() > 15
+    with pytest.raises(InputError):
+        SynthConfig(elevation_deg=(60.0, 30.0)).check()
+
+
 def test_mesh_file_with_vertex_colours(tmp_path):
     import trimesh
 

@@ -21,6 +21,8 @@ def make_object(kind: str = "blob", seed: int = 0):
 
     if kind == "box":
         m = trimesh.creation.box((60.0, 40.0, 30.0))
+    elif kind == "cup":
+        return make_cup()
     else:
         m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
         v = m.vertices.copy()
@@ -36,6 +38,29 @@ def make_object(kind: str = "blob", seed: int = 0):
     v = m.vertices
     u = (v - v.min(0)) / np.ptp(v, axis=0)
     col = np.stack([0.2 + 0.7 * u[:, 0], 0.3 + 0.5 * (np.sin(v[:, 1] / 6) * 0.5 + 0.5), 0.9 - 0.6 * u[:, 2]], -1)
+    m.visual.vertex_colors = np.c_[(col * 255).astype(np.uint8), np.full(len(v), 255, np.uint8)]
+    return m
+
+
+def make_cup():
+    """An open cup (trimesh, mm): outer radius 30, 40 tall, 3 mm wall, 4 mm floor, its opening toward
+    model -z (up, once rested on the board by :func:`make_scene`); stripes outside, a checker inside
+    (texture that photometric consistency can place)."""
+    import trimesh
+
+    from nerfpose.datasets.synth_objects import _lathe
+
+    prof = [(0.0, -20.0), (30.0, -20.0), (30.0, 20.0), (27.0, 20.0), (27.0, -16.0), (0.0, -16.0)]
+    v, f, _ = _lathe(prof, 48, seg=2.5)
+    v[:, 2] *= -1  # the opening toward -z
+    f = f[:, ::-1]
+    r = np.hypot(v[:, 0], v[:, 1])
+    ang = np.arctan2(v[:, 1], v[:, 0])
+    inner = (r < 28.5) & (v[:, 2] < 15.5)
+    check = ((np.floor(ang / (np.pi / 8)) + np.floor(v[:, 2] / 8.0)) % 2 == 0)
+    col = np.where(inner[:, None], np.where(check[:, None], [0.95, 0.85, 0.2], [0.15, 0.3, 0.8]),
+                   np.where((np.floor(ang / (np.pi / 5)) % 2 == 0)[:, None], [0.8, 0.2, 0.2], [0.9, 0.9, 0.9]))
+    m = trimesh.Trimesh(v, f, process=False)
     m.visual.vertex_colors = np.c_[(col * 255).astype(np.uint8), np.full(len(v), 255, np.uint8)]
     return m
 

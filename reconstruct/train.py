@@ -18,7 +18,19 @@ Losses (per batch of rays drawn uniformly from the pixels whose rays can meet th
   shading never moves the geometry).
 
 Initialisation: the object centre ``t_hat`` triangulated from the box centres; a visual hull of the
-masks around it gives the tight box and the initial density. Coarse-to-fine: at each stage the box is
+masks around it gives the tight box and the initial density.
+
+Carving what the masks cannot (``carve_at``, ``hull_od``): inside a silhouette the mask loss is met by
+any density that makes the ray opaque, so a cavity, the space above an opening seen from above, a dent,
+is the visual hull's until the colours move it; only photometric consistency says where along such a
+ray the surface is. Two things stop that by default: the colour loss reaches the density at a tenth of
+its weight (``rgb_geometry_grad``), and the hull is seeded opaque, which hides its inside from every
+ray (samples behind transmittance ``t_cut`` are skipped, the occupancy grid drops the deep interior),
+so a lid could only be eroded voxel layer by layer. With ``hull_od`` the hull is seeded as a fog
+(optical depth per first-grid voxel: rays through an opening reach the cavity's walls and floor from
+the first step) and from ``carve_at`` the colour loss's full gradient reaches the density: the views
+that see through the opening disagree about a lid's colour and agree about the floor's. The masks
+still carve the outline (their loss is unchanged) and the hull still bounds the box. Coarse-to-fine: at each stage the box is
 re-fitted to the occupied voxels and the grid resampled. Resuming from a checkpoint (field, P0,
 optimiser moments, RNG state, iteration) gives the same final weights as an uninterrupted run.
 """
@@ -96,7 +108,16 @@ class ReconstructConfig:
     """Iterations between occupancy-grid updates."""
     w_mask: float = 1.0
     rgb_geometry_grad: float = 0.1
-    """Scale of the colour loss's gradient into the density (1: plain volume rendering)."""
+    """Scale of the colour loss's gradient into the density (1: plain volume rendering) until ``carve_at``."""
+    carve_at: float | None = None
+    """Fraction of ``iters`` from which the colour loss's gradient reaches the density at full weight
+    (None: ``rgb_geometry_grad`` throughout the density stages; the surface stage always has it). With
+    ``hull_od`` it carves what the masks cannot (a cavity, the space above an opening: see the module
+    docstring); opt-in, as it does not yet reach the concave targets of benchmarks/reconstruct_quality.py
+    ``--concave`` (figures in benchmarks/RESULTS.md and the commit messages)."""
+    hull_od: float | None = None
+    """Initial optical depth per first-grid voxel inside the visual hull (None: 3.05, opaque; e.g. 0.3:
+    a fog that rays through an opening see through, for ``carve_at``)."""
     w_centre: float = 1.0
     appearance: str = "lambert"
     """``lambert``: the colour grid is linear albedo, shaded per frame (ambient + directional light from
@@ -317,7 +338,9 @@ class Reconstructor:
         with torch.no_grad():
             # outside: the same small density (softplus(-6) / v0) whatever density_scale
             out = softplus_inv(F.softplus(torch.tensor(-6.0, dtype=torch.float64)) / self.cfg.density_scale).float()
-            f.values[:, 0] = torch.where(v.reshape(-1) > 0.5, torch.tensor(3.0), out)
+            inside = torch.tensor(3.0) if self.cfg.hull_od is None else \
+                softplus_inv(torch.tensor(float(self.cfg.hull_od)) / self.cfg.density_scale).float()
+            f.values[:, 0] = torch.where(v.reshape(-1) > 0.5, inside, out)
             f.values[:, 1:] = 0.0
         f.update_occupancy(dilate=1)
 
@@ -525,7 +548,7 @@ class Reconstructor:
         step = self.field.sample_step_mm if surface else cfg.step_ratio * self.field.voxel_mm
         bg = self.pool_bg[idx].float() / 255.0 if self.pool_bg is not None else None
         b = render_rays(self.field, o, d, near, far, step, generator=self.gen, t_cut=cfg.t_cut,
-                        rgb_geometry_grad=1.0 if surface else cfg.rgb_geometry_grad, shading=self.shading(frame),
+                        rgb_geometry_grad=self.rgb_geometry_grad(), shading=self.shading(frame),
                         group=ss, background=bg)
         m = self.pool_mask[idx].float()
         c = self.pool_rgb[idx].float() / 255.0
@@ -565,6 +588,13 @@ class Reconstructor:
             cpx = float((cerr * self._K[:, 0, 0]).mean())
         return StepStats(self.it, float(loss.detach()), -10 * math.log10(max(mse, 1e-10)), iou, cpx,
                          b.n_samples / (len(idx) * ss), int(np.prod(self.field.shape)))
+
+    def rgb_geometry_grad(self) -> float:
+        """The colour loss's gradient scale into the geometry at this step (see ``carve_at``)."""
+        c = self.cfg.carve_at
+        if self.field.is_sdf or (c is not None and self.it >= int(round(c * self.cfg.iters))):
+            return 1.0
+        return self.cfg.rgb_geometry_grad
 
     @property
     def pixel_samples(self) -> int:

@@ -624,6 +624,29 @@ def _value(v: str):
         return v
 
 
+def evaluate_only(items: list, record_name: str | None) -> int:
+    """The concave measures of reconstructions already made (``--evaluate``), one table row each."""
+    import json
+
+    torch.set_num_threads(1)
+    lines = []
+    for cap, out, label in items:
+        cap, out = Path(cap), Path(out)
+        info = json.loads((cap / "gt" / "synth_info.json").read_text())
+        r = evaluate_concave(cap, out, [i for i in range(125) if i % 5])
+        r.update(object=info["object"], seed=info["seed"], fit_s=float("nan"))
+        row = fmt_concave(r)[:-len(" nan |")] + f" {label} |"
+        print(row, flush=True)
+        lines.append(row)
+    header = CONCAVE_HEADER.replace("| fit s |", "| settings |")
+    print(header + "\n" + "\n".join(lines))
+    if record_name:
+        from results import record
+
+        record(record_name, CONCAVE_NOTE + "\n\n" + header + "\n" + "\n".join(lines) + "\n")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--objects", nargs="*", default=["blob", "box", "cylinder", "dark", "thin", "fuze"],
@@ -648,6 +671,10 @@ def main(argv=None) -> int:
                     f"{', '.join(CONCAVE)})")
     ap.add_argument("--concave", action="store_true", help=f"the concave set: {', '.join(CONCAVE)} at 45-65 deg, "
                     "seeds 0 (tuning) 1 2 (held out), no ablation or frame check (unless objects/seeds are given)")
+    ap.add_argument("--evaluate", nargs=3, action="append", default=[], metavar=("CAPTURE", "OUT", "LABEL"),
+                    help="only the concave measures of a reconstruction already made: OUT written by `nerfpose "
+                         "reconstruct` from CAPTURE's training scene (every 5th of its 125 frames held out, as "
+                         "here), labelled LABEL (e.g. its settings); repeatable; no fit is run")
     ap.add_argument("--record", default=None, help="write the final tables into benchmarks/RESULTS.md under "
                     "this section name")
     args = ap.parse_args(argv)
@@ -659,6 +686,8 @@ def main(argv=None) -> int:
         args.elevation = args.elevation or "45,65"
         args.no_ablation = args.no_frame_check = True
     elevation = None if args.elevation is None else tuple(float(x) for x in args.elevation.split(","))
+    if args.evaluate:
+        return evaluate_only(args.evaluate, args.record)
     torch.set_num_threads(args.threads)
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="nerfpose_rq_"))
     print(f"work dir {work}; torch threads {args.threads}; load average {os.getloadavg()}")

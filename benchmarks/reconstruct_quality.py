@@ -199,7 +199,8 @@ def concave_metrics(v_rec: np.ndarray, f_rec: np.ndarray, gt_mesh, masks: np.nda
     Wrongly filled volume: reconstructed solid more than ``tau`` outside the GT solid, as a share (%) of
     the cavity's volume (convex hull of the GT minus the GT solid, less its ``tau`` band): in all
     (``filled_pct``), inside the convex hull (``filled_cavity_pct``: the cavity itself) and outside it
-    (``filled_above_pct``: over the opening); ``hull_filled_pct``: the same for the visual hull itself
+    (``filled_above_pct``: over the opening, within the GT's box grown by a sixth of its size or the
+    reconstruction's box); ``hull_filled_pct``: the same for the visual hull itself
     (what the masks alone leave). ``cavity_ml``: the cavity's volume (ml).
     """
     from scipy import ndimage
@@ -208,8 +209,11 @@ def concave_metrics(v_rec: np.ndarray, f_rec: np.ndarray, gt_mesh, masks: np.nda
     from nerfpose.reconstruct.field import visual_hull
 
     vg, fg = _gt_solid_mesh(gt_mesh.vertices, gt_mesh.faces)
-    lo = np.minimum(vg.min(0), v_rec.min(0)) - 4 * voxel_mm
-    hi = np.maximum(vg.max(0), v_rec.max(0)) + 4 * voxel_mm
+    # The GT's box grown by a sixth of its size (room for part of the visual hull's dome over an opening), and the
+    # reconstruction's: the visual hull's figures do not depend on the reconstruction unless it reaches beyond.
+    ext = vg.max(0) - vg.min(0)
+    lo = np.minimum(vg.min(0) - ext / 6, v_rec.min(0)) - 4 * voxel_mm
+    hi = np.maximum(vg.max(0) + ext / 6, v_rec.max(0)) + 4 * voxel_mm
     n_max = int(np.ceil((hi - lo).max() / voxel_mm)) + 1
     vh, glo, ghi = visual_hull(masks, K, cam_from_gtobj, lo, hi, n_max=n_max, tolerance=0, dilate_px=0)
     nz, ny, nx = vh.shape
@@ -580,7 +584,7 @@ CONCAVE_NOTE = ("chamfer: to the other mesh's triangles, % of the GT diameter, a
                 "and the part inside every silhouette (the rest, and reconstructed surface inside the visual hull more "
                 "than 1 mm outside the GT solid). filled: reconstructed solid more than 1 mm outside the GT solid, % of "
                 "the cavity's volume (convex hull minus the GT solid, less its 1 mm band), inside the convex hull / above "
-                "it; visual hull filled: the same for the masks' visual hull. NOCS inside: the exported NOCS maps' 3D "
+                "it (within the GT's box grown by a sixth of its size); visual hull filled: the same for the masks' visual hull. NOCS inside: the exported NOCS maps' 3D "
                 "error on the test views' pixels whose GT point is inside the silhouette.")
 
 
@@ -643,7 +647,9 @@ def evaluate_only(items: list, record_name: str | None) -> int:
     if record_name:
         from results import record
 
-        record(record_name, CONCAVE_NOTE + "\n\n" + header + "\n" + "\n".join(lines) + "\n")
+        note = ("Reconstructions made beforehand (`reconstruct()` on each capture's training frames, every 5th of 125 "
+                "held out, 1000 steps unless the settings say otherwise, one thread); not timed here.")
+        record(record_name, note + "\n\n" + CONCAVE_NOTE + "\n\n" + header + "\n" + "\n".join(lines) + "\n")
     return 0
 
 

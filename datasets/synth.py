@@ -109,6 +109,8 @@ class SynthConfig:
         spp: pbr samples per pixel. pbr_variant: ``auto`` | ``llvm_ad_rgb`` | ``scalar_rgb``.
         threads: pbr render threads (1: byte-identical output per seed and variant).
         jpeg_quality: 0 (PNG pixels as rendered) or 1..100: the frames go through JPEG at that quality.
+        elevation_deg: (low, high) camera elevations (deg) of the ``hemisphere`` path (its spiral
+            climbs from low to high) and of the test views (None: the path's own, 15-75 deg).
     """
 
     object: str = "blob"
@@ -134,6 +136,7 @@ class SynthConfig:
     pbr_variant: str = "auto"
     threads: int = 1
     jpeg_quality: int = 0
+    elevation_deg: tuple[float, float] | None = None
 
     def check(self) -> None:
         """Raise :class:`InputError` on a bad field."""
@@ -168,6 +171,9 @@ class SynthConfig:
                 raise bad(f"must be a non-negative number, got {v!r}", k)
         if self.focal <= 0.1 or self.depth_scale <= 0:
             raise bad("focal must be > 0.1 and depth_scale > 0", "focal" if self.focal <= 0.1 else "depth_scale")
+        e = self.elevation_deg
+        if e is not None and (len(e) != 2 or not 5 <= float(e[0]) <= float(e[1]) <= 85):
+            raise bad(f"must be (low, high) with 5 <= low <= high <= 85 deg, got {e!r}", "elevation_deg")
         d = self.distortion
         if not isinstance(d, bool):
             arr = np.asarray(d, dtype=float) if isinstance(d, (list, tuple)) else None
@@ -333,11 +339,12 @@ def handheld_far_trajectory(n: int, board: BoardSpec, K: np.ndarray, size: tuple
 
 
 def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator,
-                    board: BoardSpec | None = None, K: np.ndarray | None = None,
-                    size: tuple[int, int] | None = None) -> np.ndarray:
+                    elevation_deg: tuple[float, float] | None = None, board: BoardSpec | None = None,
+                    K: np.ndarray | None = None, size: tuple[int, int] | None = None) -> np.ndarray:
     """(n, 4, 4) ``cam_from_world`` of a capture path around ``target`` (world, mm).
 
-    ``board``, ``K`` and ``size`` (W, H) are needed by ``handheld_far`` only (it frames the board)."""
+    ``elevation_deg``: the hemisphere spiral's (low, high) elevations (default 15-75). ``board``, ``K``
+    and ``size`` (W, H) are needed by ``handheld_far`` only (it frames the board)."""
     s = np.linspace(0, 1, n) if n > 1 else np.zeros(1)
     if kind == "handheld_far":
         if board is None or K is None or size is None:
@@ -346,7 +353,8 @@ def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.ra
     if kind == "hemisphere":
         az0 = rng.uniform(0, 2 * np.pi)
         az = az0 + 2 * 2 * np.pi * s + 0.05 * _smooth(rng, n)
-        el = np.radians(15 + 60 * s + 3 * _smooth(rng, n))
+        e0, e1 = (15.0, 75.0) if elevation_deg is None else (float(elevation_deg[0]), float(elevation_deg[1]))
+        el = np.radians(e0 + (e1 - e0) * s + 3 * _smooth(rng, n) * min(1.0, (e1 - e0) / 60))
         dist = d0 * (1.0 + 0.08 * _smooth(rng, n))
         roll = np.radians(3.0) * _smooth(rng, n)
         jit = 5.0 * np.stack([_smooth(rng, n), _smooth(rng, n), 0.5 * _smooth(rng, n)], -1)
@@ -371,12 +379,17 @@ def make_trajectory(kind: str, n: int, target: np.ndarray, d0: float, rng: np.ra
     return np.stack([_cam_pose(target + jit[i], az[i], el[i], dist[i], roll[i]) for i in range(n)])
 
 
-def make_test_views(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator) -> np.ndarray:
-    """(n, 4, 4) held-out views: independent samples of the capture's view distribution."""
+def make_test_views(kind: str, n: int, target: np.ndarray, d0: float, rng: np.random.Generator,
+                    elevation_deg: tuple[float, float] | None = None) -> np.ndarray:
+    """(n, 4, 4) held-out views: independent samples of the capture's view distribution (elevations in
+    ``elevation_deg`` when given)."""
     out = []
     for _ in range(n):
         az = rng.uniform(0, 2 * np.pi)
-        if kind == "turntable":
+        if elevation_deg is not None:
+            lo_e, hi_e = np.radians(np.asarray(elevation_deg, np.float64))
+            el = np.arcsin(rng.uniform(np.sin(lo_e), np.sin(hi_e)))
+        elif kind == "turntable":
             el = np.radians(rng.uniform(25, 45))
         else:
             el = np.arcsin(rng.uniform(np.sin(np.radians(15)), np.sin(np.radians(75))))
@@ -678,10 +691,10 @@ class _Generator:
                                 variant=cfg.pbr_variant, threads=cfg.threads)
         self.poses = {
             "train": make_trajectory(cfg.trajectory, cfg.frames, self.centre_w, self.d0,
-                                     np.random.default_rng([cfg.seed, 1]), board=self.board, K=self.K,
-                                     size=(self.W, self.H)),
+                                     np.random.default_rng([cfg.seed, 1]), cfg.elevation_deg, board=self.board,
+                                     K=self.K, size=(self.W, self.H)),
             "test": make_test_views(cfg.trajectory, cfg.test_frames, self.centre_w, self.d0,
-                                    np.random.default_rng([cfg.seed, 2])),
+                                    np.random.default_rng([cfg.seed, 2]), cfg.elevation_deg),
         }
 
     def render_view(self, split: str, i: int) -> tuple[np.ndarray, np.ndarray, ViewGT, np.ndarray]:

@@ -245,7 +245,8 @@ def main(argv=None) -> int:
             for solver in solvers:
                 method = f"{tag}-{solver}"
                 pc = PredictConfig(root=str(gt_root), split="test", method=method, out_dir=str(out / "raw"),
-                                   checkpoints=[str(ck_dir)], solver=SolverConfig(method=solver), device=args.device,
+                                   checkpoints=[str(ck_dir)], solver=SolverConfig(method=solver), refine=False,
+                                   device=args.device,
                                    threads=args.threads, obj_id=args.obj_id)
                 ps = predict(pc)
                 final = out / "csv" / Path(ps["csv"]).name

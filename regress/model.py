@@ -1,4 +1,4 @@
-"""The mask + NOCS regressor: a torchvision ResNet34 encoder and a four-stage upsampling decoder.
+"""The mask + NOCS regressor: a torchvision ResNet34 (or ResNet18) encoder and a four-stage upsampling decoder.
 
 Input: (B, 3, S, S) float RGB crops normalised with ImageNet statistics (see :func:`normalise`).
 Output: mask logits (B, 1, S/2, S/2) and NOCS (B, 3, S/2, S/2) in [0, 1] (sigmoid). The encoder
@@ -44,20 +44,32 @@ class _Up(nn.Module):
         return self.conv(torch.cat([x, skip], dim=1))
 
 
+BACKBONES = ("resnet34", "resnet18")
+"""Encoders: the paper's ResNet34, or ResNet18 (the same widths, half the blocks: a lighter option)."""
+DEFAULT_DECODER = (256, 128, 64, 64)
+
+
 class PoseRegressor(nn.Module):
-    """ResNet34 encoder + 4 upsampling stages with skips + mask (1 ch) and NOCS (3 ch) heads.
+    """ResNet encoder + 4 upsampling stages with skips + mask (1 ch) and NOCS (3 ch) heads.
 
     Args:
-        pretrained_path: optional local file with torchvision ``resnet34`` ImageNet weights.
+        pretrained_path: optional local file with torchvision ImageNet weights of ``backbone``.
         decoder_channels: channels of the four decoder stages.
+        backbone: one of :data:`BACKBONES` (both have encoder widths 64, 128, 256, 512).
     """
 
     def __init__(self, pretrained_path: str | None = None,
-                 decoder_channels: tuple[int, int, int, int] = (256, 128, 64, 64)) -> None:
+                 decoder_channels: tuple[int, int, int, int] = DEFAULT_DECODER, backbone: str = "resnet34") -> None:
         super().__init__()
-        from torchvision.models import resnet34
+        import torchvision.models as tvm
 
-        enc = resnet34(weights=None)
+        if backbone not in BACKBONES:
+            raise InputError(f"unknown backbone {backbone!r} (known: {', '.join(BACKBONES)})", field="backbone")
+        if len(decoder_channels) != 4 or min(decoder_channels) < 1:
+            raise InputError(f"decoder channels must be 4 positive numbers, got {decoder_channels}",
+                             field="decoder_channels")
+        self.arch = {"backbone": backbone, "decoder_channels": [int(c) for c in decoder_channels]}
+        enc = getattr(tvm, backbone)(weights=None)
         if pretrained_path:
             p = Path(pretrained_path)
             if not p.is_file():
@@ -65,7 +77,7 @@ class PoseRegressor(nn.Module):
             state = torch.load(p, map_location="cpu", weights_only=True)
             missing, unexpected = enc.load_state_dict(state, strict=False)
             if len(missing) > 10:
-                raise InputError(f"not ResNet34 weights ({len(missing)} missing keys)", file=p)
+                raise InputError(f"not {backbone.replace('resnet', 'ResNet')} weights ({len(missing)} missing keys)", file=p)
         self.stem = nn.Sequential(enc.conv1, enc.bn1, enc.relu)  # S/2, 64
         self.pool = enc.maxpool
         self.layer1, self.layer2, self.layer3, self.layer4 = enc.layer1, enc.layer2, enc.layer3, enc.layer4

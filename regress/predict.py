@@ -26,6 +26,7 @@ from nerfpose.regress.data import CropSpec, center_crop, prepare_context, scene_
 from nerfpose.regress.detections import Detection, from_bop_json, from_masks, from_scene_gt_info
 from nerfpose.regress.functional import crop_affine, crop_K, parse_nocs_mapping
 from nerfpose.regress.model import normalise
+from nerfpose.regress.refine import ContourRenderer, RefineConfig, refine_pose
 from nerfpose.regress.solver import (
     CallableMaskRenderer,
     MeshMaskRenderer,
@@ -54,10 +55,13 @@ def make_mask_renderer(kind: str, vertices: np.ndarray, faces: np.ndarray, n_thr
 
 
 class Regressor:
-    """A trained regressor + its solver inputs (NOCS mapping, mask renderer), from a checkpoint dict."""
+    """A trained regressor + its solver inputs (NOCS mapping, mask renderer), from a checkpoint dict.
+
+    ``refine_model``: mesh file (PLY, mm, the checkpoint's NOCS frame) the refiner renders; default the
+    checkpoint's own (decimated) model. ``refine=True`` needs one of the two (InputError otherwise)."""
 
     def __init__(self, ck: dict, device: torch.device | str = "cpu", mask_renderer: str = "batched",
-                 render_threads: int = 1):
+                 render_threads: int = 1, refine: bool = False, refine_model: str | None = None):
         self.obj_id = int(ck["obj_id"])
         self.spec = CropSpec(int(ck["crop_size"]), float(ck["pad"]), float(ck["ctx_factor"]))
         self.mapping = parse_nocs_mapping(ck["nocs_mapping"])
@@ -67,7 +71,26 @@ class Regressor:
         self.faces = ck["model_faces"].numpy()
         self.diameter = float(ck.get("diameter", 0.0))
         self.dataset = ck.get("dataset", {})
-        self.mask_renderer = make_mask_renderer(mask_renderer, self.vertices, self.faces, render_threads)
+        # (a checkpoint without a mesh can still run plain PnP without refinement)
+        self.mask_renderer = make_mask_renderer(mask_renderer, self.vertices, self.faces, render_threads) \
+            if len(self.faces) else None
+        self.refine_renderer = None
+        if refine:
+            if refine_model is not None:
+                p = Path(refine_model)
+                if not p.is_file():
+                    raise InputError("model file for --refine not found", file=p, field="--refine-model")
+                try:
+                    m = bop_io.load_ply(p)
+                    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces)
+                except Exception as e:  # noqa: BLE001 - trimesh raises many types on bad files
+                    raise InputError(f"cannot read the model: {e}", file=p, field="--refine-model") from None
+            else:
+                v, f = self.vertices, self.faces
+            if len(v) == 0 or len(f) == 0:
+                raise InputError("--refine needs the object model: the checkpoint holds none",
+                                 field="--refine-model", hint="pass --refine-model PLY or --no-refine")
+            self.refine_renderer = ContourRenderer(v, f, n_threads=render_threads)
 
     @torch.no_grad()
     def regress(self, rgb: np.ndarray, boxes: list) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -87,8 +110,18 @@ class Regressor:
         nc = nocs.permute(0, 2, 3, 1).float().cpu().numpy()
         return [(mp[i], nc[i], affs[i]) for i in range(len(boxes))]
 
-    def solve(self, mask_prob, nocs, crop_from_image, K, cfg: SolverConfig) -> PoseResult | None:
-        return solve_pose(mask_prob, nocs, crop_K(K, crop_from_image), self.mapping, cfg, self.mask_renderer)
+    def solve(self, mask_prob, nocs, crop_from_image, K, cfg: SolverConfig,
+              refine: RefineConfig | None = None) -> PoseResult | None:
+        """NeRF-PnP (or PnP) on one crop's outputs, then (``refine`` given and a refine renderer loaded)
+        :func:`~nerfpose.regress.refine.refine_pose`; its figures go into ``info["refine"]``."""
+        Kc = crop_K(K, crop_from_image)
+        res = solve_pose(mask_prob, nocs, Kc, self.mapping, cfg, self.mask_renderer)
+        if res is None or refine is None or self.refine_renderer is None:
+            return res
+        rr = refine_pose(res.R, res.t, mask_prob, nocs, Kc, self.mapping, self.refine_renderer, refine)
+        res.R, res.t = rr.R, rr.t
+        res.info["refine"] = {"energy0": rr.energy0, "energy": rr.energy, "iterations": rr.iterations, **rr.info}
+        return res
 
 
 @dataclass
@@ -111,6 +144,11 @@ class PredictConfig:
     scene_ids: list[int] | None = None
     dataset_name: str | None = None
     solver: SolverConfig = field(default_factory=SolverConfig)
+    refine: bool = True
+    """Polish each NeRF-PnP pose against the model (:mod:`nerfpose.regress.refine`)."""
+    refine_cfg: RefineConfig = field(default_factory=RefineConfig)
+    refine_model: str | None = None
+    """Mesh the refiner renders (default: the checkpoint's model)."""
     mask_renderer: str = "batched"
     device: str = "auto"
     threads: int = 0
@@ -143,7 +181,10 @@ def load_regressors(cfg: PredictConfig, device) -> dict[int, Regressor]:
     regs: dict[int, Regressor] = {}
     for p in paths:
         ck = load_checkpoint(p, cfg.obj_id, cfg.crop_size)
-        r = Regressor(ck, device, cfg.mask_renderer)
+        r = Regressor(ck, device, cfg.mask_renderer, refine=cfg.refine, refine_model=cfg.refine_model)
+        if r.mask_renderer is None and cfg.solver.method == "nerf-pnp":
+            raise InputError("the checkpoint holds no object model for NeRF-PnP's mask scores", file=p,
+                             hint="use --solver pnp --no-refine")
         regs[r.obj_id] = r
     return regs
 
@@ -200,10 +241,14 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
         for t in bop_io.load_test_targets(tpath):
             wanted.setdefault((t.scene_id, t.im_id), {})[t.obj_id] = t.inst_count
     scene_ids_ok = {int(s.name) for s in sdirs}
+    if not any(d.obj_id in regs for k, ds in dets.items() if k[0] in scene_ids_ok for d in ds):
+        raise InputError(f"no detection of object(s) {', '.join(map(str, sorted(regs)))} in split '{cfg.split}'",
+                         file=Path(cfg.detections) if Path(cfg.detections).is_file() else root / cfg.split,
+                         field="--detections", hint="check the detections' scene/image/category ids")
     images = sorted(wanted) if wanted is not None else sorted(dets)
     images = [k for k in images if k[0] in scene_ids_ok]
     cams = {int(s.name): bop_io.load_scene_camera(s / "scene_camera.json") for s in sdirs}
-    rows, times, solver_ms = [], [], []
+    rows, times, solver_ms, solver_cpu_ms = [], [], [], []
     n_prev = 0
     for i, (sid, im_id) in enumerate(images):
         if progress is not None:
@@ -231,9 +276,10 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
         for oid, ds in by_obj.items():
             outs = regs[oid].regress(rgb, [d.bbox for d in ds])
             for d, (mp, nc, A) in zip(ds, outs):
-                ts = time.perf_counter()
-                res = regs[oid].solve(mp, nc, A, K, cfg.solver)
+                ts, cs = time.perf_counter(), time.process_time()
+                res = regs[oid].solve(mp, nc, A, K, cfg.solver, cfg.refine_cfg if cfg.refine else None)
                 solver_ms.append(1e3 * (time.perf_counter() - ts))
+                solver_cpu_ms.append(1e3 * (time.process_time() - cs))
                 if res is not None and np.all(np.isfinite(res.R)) and np.all(np.isfinite(res.t)):
                     ests.append((d, res))
         dt = time.perf_counter() - t0 + max((d.time_s for d in cand), default=0.0)
@@ -248,4 +294,5 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
     bop_io.save_results_csv(out_csv, res)
     return {"csv": str(out_csv), "images": len(images), "estimates": len(rows),
             "median_image_s": float(np.median(times)) if times else float("nan"),
-            "median_solver_ms": float(np.median(solver_ms)) if solver_ms else float("nan")}
+            "median_solver_ms": float(np.median(solver_ms)) if solver_ms else float("nan"),
+            "median_solver_cpu_ms": float(np.median(solver_cpu_ms)) if solver_cpu_ms else float("nan")}

@@ -31,6 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--score-weights", default="0.6,0.2,0.2", help="v1,v2,v3 of S_IR, S_Prec, S_Recall")
     parser.add_argument("--top-k", type=int, default=48, help="hypotheses whose masks are rendered (0 = all)")
     parser.add_argument("--mask-threshold", type=float, default=0.5)
+    parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                        help="polish each pose against the reconstructed model: contour and NOCS agreement with "
+                             "the network's outputs (default on; --no-refine: the solver's pose)")
+    parser.add_argument("--refine-model", default=None, metavar="PLY",
+                        help="model the refiner renders (mm, the checkpoint's NOCS frame; default: the checkpoint's)")
+    parser.add_argument("--refine-iterations", type=int, default=5, help="refiner LM iterations (one render each)")
     parser.add_argument("--mask-renderer", choices=("batched", "reconstruct"), default="batched",
                         help="silhouettes for the hypothesis scores: batched ray cast of the checkpoint's mesh, "
                              "or nerfpose.reconstruct.mask_renderer")
@@ -43,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args):
     from nerfpose.regress.predict import PredictConfig
+    from nerfpose.regress.refine import RefineConfig
     from nerfpose.regress.solver import SolverConfig
     from nerfpose.regress.train_cli import _floats
 
@@ -53,6 +60,8 @@ def config_from_args(args):
                          checkpoints=args.checkpoint, detections=args.detections, obj_id=args.obj_id,
                          crop_size=args.crop_size, targets=args.targets, scene_ids=args.scene_ids or None,
                          dataset_name=args.dataset_name, solver=solver, mask_renderer=args.mask_renderer,
+                         refine=args.refine, refine_model=args.refine_model,
+                         refine_cfg=RefineConfig(iterations=args.refine_iterations, mask_threshold=args.mask_threshold),
                          device=args.device, threads=args.threads,
                          preview=args.preview, preview_max=args.preview_max)
 

@@ -52,7 +52,7 @@ from nerfpose.regress.data import (
     scene_dirs,
 )
 from nerfpose.regress.functional import LossWeights, NocsMapping, regression_loss
-from nerfpose.regress.model import PoseRegressor, normalise
+from nerfpose.regress.model import DEFAULT_DECODER, PoseRegressor, normalise
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,8 @@ class TrainConfig:
     """Fraction of each batch drawn from the rendered pool."""
     novel_pool: int = 512
     novel_per_step: int = 8
-    """Pool entries re-rendered after every step (about 5 ms each at 96 px)."""
+    """Pool entries re-rendered after every step (about 5 ms each at 96 px); 0 = the pool is rendered
+    once before training and reused (a pre-rendered bank: no renders in the loop)."""
     novel_max_view_deg: float = 25.0
     device: str = "auto"
     threads: int = 0
@@ -119,6 +120,12 @@ class TrainConfig:
     """bf16 autocast: auto (CPU with avx512-bf16/AMX, CUDA with bf16), on, off."""
     channels_last: bool = True
     pretrained: str | None = None
+    backbone: str = "resnet34"
+    """Encoder (``model.BACKBONES``): the paper's resnet34, or resnet18 (fewer blocks, faster steps)."""
+    decoder_channels: tuple[int, int, int, int] = DEFAULT_DECODER
+    """Channels of the four decoder stages (narrower = faster steps)."""
+    compile: bool = False
+    """``torch.compile`` the network (pays only for long runs: the first steps compile)."""
     weights: LossWeights = field(default_factory=LossWeights)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     weights_dtype: str = "float16"
@@ -211,8 +218,11 @@ def load_checkpoint(path, obj_id: int | None = None, crop_size: int | None = Non
 
 
 def model_from_checkpoint(ck: dict) -> PoseRegressor:
-    """The float32 network of a model (or resume) checkpoint, in eval mode."""
-    net = PoseRegressor()
+    """The float32 network of a model (or resume) checkpoint, in eval mode (its ``arch``: backbone and
+    decoder channels; resnet34 with the default decoder when the file predates the field)."""
+    arch = ck.get("arch") or {}
+    net = PoseRegressor(backbone=str(arch.get("backbone", "resnet34")),
+                        decoder_channels=tuple(int(c) for c in arch.get("decoder_channels", DEFAULT_DECODER)))
     net.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in ck["model"].items()})
     net.eval()
     return net
@@ -304,6 +314,42 @@ def _novel_renderer(cfg: TrainConfig, bank: SampleBank, mapping: NocsMapping, me
         return None
 
 
+def sample_batch(bank: SampleBank, pool: SampleBank | None, cfg: TrainConfig,
+                 g: torch.Generator) -> tuple[dict[str, torch.Tensor], int]:
+    """One augmented batch (``make_batch``'s dict, ``batch_size`` rows): ``novel_frac`` of it from the
+    rendered ``pool`` (when there is one), the rest from the real ``bank``. Returns (batch, rows rendered)."""
+    B = cfg.batch_size
+    n_nov = int(round(B * cfg.novel_frac)) if pool is not None and len(pool) else 0
+    idx = torch.randint(0, len(bank), (B - n_nov,), generator=g)
+    batch = make_batch(bank, idx, cfg.spec, cfg.augment, g)
+    if n_nov:
+        b2 = make_batch(pool, torch.randint(0, len(pool), (n_nov,), generator=g), cfg.spec, cfg.augment, g)
+        # (the pool has bank.backgrounds as its real backgrounds too)
+        batch = {k: torch.cat([batch[k], b2[k]]) for k in batch}
+    return batch, n_nov
+
+
+def train_step(net: torch.nn.Module, opt: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
+               weights: LossWeights, cfg: TrainConfig, device: torch.device, bf16: bool,
+               params=None) -> dict[str, torch.Tensor]:
+    """One optimisation step on ``batch`` (forward in bf16 autocast when ``bf16``, the loss in float32,
+    backward, gradient clipping of ``params`` (default ``net``'s), ``opt.step()``). Returns the loss terms.
+    ``net`` may be a wrapper (``torch.compile``, DDP) of the module whose parameters ``opt`` holds."""
+    x = normalise(batch["rgb"]).to(device)
+    if cfg.channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+        mask_logit, nocs = net(x)
+    losses = regression_loss(mask_logit, nocs, batch["mask"].to(device), batch["nocs"].to(device),
+                             weights, nocs_valid=batch["valid"].to(device), nocs_norm=cfg.nocs_norm)
+    opt.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(list(params) if params is not None else net.parameters(), cfg.grad_clip)
+    opt.step()
+    return losses
+
+
 def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> dict:
     """Train (or resume) one object's regressor. Returns a summary dict (checkpoint path, steps, ...).
 
@@ -355,12 +401,19 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         pool.backgrounds = bank.backgrounds
         log.info("rendered %d novel views", len(pool))
 
-    net = PoseRegressor(pretrained_path=cfg.pretrained).to(device)
+    net = PoseRegressor(pretrained_path=cfg.pretrained, backbone=cfg.backbone,
+                        decoder_channels=tuple(cfg.decoder_channels)).to(device)
     if cfg.channels_last:
         net = net.to(memory_format=torch.channels_last)
+    fwd = torch.compile(net) if cfg.compile else net
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, elapsed0, rows = 0, 0.0, []
     if resume_ck is not None:
+        arch = resume_ck.get("arch") or {"backbone": "resnet34", "decoder_channels": list(DEFAULT_DECODER)}
+        if arch != net.arch:
+            raise InputError(f"resume state is a {arch['backbone']} {arch['decoder_channels']}, but a "
+                             f"{net.arch['backbone']} {net.arch['decoder_channels']} was requested", file=rs_path,
+                             field="backbone", hint="pass the same --backbone / --decoder-channels, or train anew")
         net.load_state_dict(resume_ck["model"])
         opt.load_state_dict(resume_ck["optimizer"])
         step, elapsed0, rows = int(resume_ck["step"]), float(resume_ck["elapsed_s"]), list(resume_ck.get("log", []))
@@ -384,7 +437,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         return min(f, 1.0)
 
     sverts, sfaces = solver_mesh(verts, np.asarray(mesh.faces), cfg.mesh_max_faces)
-    meta = {"obj_id": int(cfg.obj_id), "crop_size": int(cfg.crop_size), "config": _cfg_json(cfg)}
+    meta = {"obj_id": int(cfg.obj_id), "crop_size": int(cfg.crop_size), "config": _cfg_json(cfg), "arch": net.arch}
     model_meta = {
         **meta, "format": CKPT_FORMAT, "pad": float(cfg.pad), "ctx_factor": float(cfg.ctx_factor),
         "nocs_mapping": mapping.to_json(), "dataset": {"root": str(root.resolve()), "name": root.name, "split": cfg.split},
@@ -401,6 +454,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         plot_loss_curve(ck_path.with_name(ck_path.stem + "_loss.png"), rows)
 
     net.train()
+    cpu0 = time.process_time()
     t_start = time.perf_counter()
     last_ck = t_start
     elapsed = elapsed0
@@ -414,26 +468,8 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
             gr["lr"] = lr
         ramp = min(1.0, frac / cfg.loss_ramp) if cfg.loss_ramp > 0 else 1.0
         weights = replace(cfg.weights, l2=cfg.weights.l2 * ramp, l3=cfg.weights.l3 * ramp)
-        B = cfg.batch_size
-        n_nov = int(round(B * cfg.novel_frac)) if pool is not None and len(pool) else 0
-        idx = torch.randint(0, n_real, (B - n_nov,), generator=g)
-        batch = make_batch(bank, idx, spec, cfg.augment, g)
-        if n_nov:
-            b2 = make_batch(pool, torch.randint(0, len(pool), (n_nov,), generator=g), spec, cfg.augment, g)
-            # (the pool has bank.backgrounds as its real backgrounds too)
-            batch = {k: torch.cat([batch[k], b2[k]]) for k in batch}
-        x = normalise(batch["rgb"]).to(device)
-        if cfg.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            mask_logit, nocs = net(x)
-        losses = regression_loss(mask_logit, nocs, batch["mask"].to(device), batch["nocs"].to(device),
-                                 weights, nocs_valid=batch["valid"].to(device), nocs_norm=cfg.nocs_norm)
-        opt.zero_grad(set_to_none=True)
-        losses["loss"].backward()
-        if cfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
-        opt.step()
+        batch, n_nov = sample_batch(bank, pool, cfg, g)
+        losses = train_step(fwd, opt, batch, weights, cfg, device, bf16, params=net.parameters())
         step += 1
         for k, v in losses.items():
             acc[k] = acc.get(k, 0.0) + float(v.detach())
@@ -468,6 +504,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
     return {"checkpoint": str(ck_path), "resume_checkpoint": str(rs_path), "steps": step, "elapsed_s": elapsed, "instances": n_real,
             "novel_views": pool is not None, "median_s_per_step": float(np.median(sps)) if sps else float("nan"),
             "final_loss": rows[-1]["loss"] if rows else float("nan"), "device": str(device), "threads": threads,
+            "loop_cpu_s": time.process_time() - cpu0, "arch": net.arch,
             "bf16": bf16}
 
 

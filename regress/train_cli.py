@@ -13,7 +13,9 @@ import os
 
 # Defaults as in nerfpose.regress.train.TrainConfig (not imported here: --help stays torch-free).
 _D = {"lr": 2e-3, "schedule": "onecycle", "grad_clip": 1.0, "loss_ramp": 0.3, "nocs_norm": "l1",
-      "weights_dtype": "float16", "novel_frac": 0.75, "novel_pool": 512, "batch_size": 16}
+      "weights_dtype": "float16", "novel_frac": 0.75, "novel_pool": 512, "batch_size": 16, "novel_per_step": 8,
+      "backbone": "resnet34"}
+_DECODER = "256,128,64,64"  # TrainConfig.decoder_channels
 
 
 def _floats(s: str, n: int, name: str) -> tuple[float, ...]:
@@ -68,6 +70,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fraction of each batch rendered")
     parser.add_argument("--novel-pool", type=int, default=_D["novel_pool"],
                         help="rendered views kept (made before training, then refreshed every step)")
+    parser.add_argument("--novel-refresh", type=int, default=_D["novel_per_step"], metavar="N",
+                        help="pool views re-rendered after every step (0 = render the pool once and reuse it)")
+    parser.add_argument("--backbone", choices=("resnet34", "resnet18"), default=_D["backbone"],
+                        help="encoder: the paper's resnet34, or the lighter resnet18")
+    parser.add_argument("--decoder-channels", default=_DECODER, metavar="C1,C2,C3,C4",
+                        help="channels of the four decoder stages")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the network (long runs only)")
     parser.add_argument("--loss-weights", default="1,1,1,0.1,0.5", help="w1,w2,l1,l2,l3 of the loss")
     parser.add_argument("--pretrained", default=None, help="local torchvision resnet34 ImageNet weights file")
     parser.add_argument("--checkpoint-every", type=float, default=120.0, metavar="S")
@@ -82,12 +91,17 @@ def config_from_args(args):
     if args.crop_size < 32 or args.crop_size % 32:
         raise InputError(f"crop size must be a positive multiple of 32, got {args.crop_size}", field="--crop-size")
     w = _floats(args.loss_weights, 5, "--loss-weights")
+    dec = _floats(args.decoder_channels, 4, "--decoder-channels")
+    if any(c < 1 or c != int(c) for c in dec):
+        raise InputError(f"decoder channels must be positive integers, got {args.decoder_channels!r}",
+                         field="--decoder-channels")
     return TrainConfig(
         root=args.root, obj_id=args.obj_id, split=args.split, scene_ids=args.scene_ids or None,
         images_root=args.images_root, nocs_dir=args.nocs_dir, mask_dir=args.mask_dir, nocs_mapping=args.nocs_mapping, model_path=args.model,
         out_dir=args.out, crop_size=args.crop_size, pad=args.pad, batch_size=args.batch_size, lr=args.lr,
         schedule=args.schedule, grad_clip=args.grad_clip, loss_ramp=args.loss_ramp, nocs_norm=args.nocs_loss,
-        weights_dtype=args.weights_dtype, novel_pool=args.novel_pool, epochs=args.epochs, steps=args.steps,
+        weights_dtype=args.weights_dtype, novel_pool=args.novel_pool, novel_per_step=args.novel_refresh,
+        backbone=args.backbone, decoder_channels=tuple(int(c) for c in dec), compile=args.compile, epochs=args.epochs, steps=args.steps,
         time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget,
         novel_views=not args.no_novel_views, novel_frac=args.novel_frac, device=args.device, threads=args.threads,
         amp=args.amp, channels_last=not args.no_channels_last, pretrained=args.pretrained,

@@ -122,11 +122,70 @@ def test_cli_defaults_match_the_config():
     import argparse
 
     from nerfpose.regress.train import TrainConfig
-    from nerfpose.regress.train_cli import _D, add_arguments
+    from nerfpose.regress.train_cli import _D, _DECODER, add_arguments
 
     cfg = TrainConfig()
     assert all(getattr(cfg, k) == v for k, v in _D.items())
+    assert tuple(int(c) for c in _DECODER.split(",")) == tuple(cfg.decoder_channels)
     args = argparse.ArgumentParser()
     add_arguments(args)
     a = args.parse_args(["root"])
     assert a.lr == cfg.lr and a.batch_size == cfg.batch_size and a.nocs_loss == cfg.nocs_norm
+
+
+def test_lighter_backbone_round_trip_and_resume_check(tiny_dataset, tmp_path, capsys):
+    """--backbone resnet18 with a narrow decoder and a pre-rendered bank (--novel-refresh 0): the model file
+    carries the architecture, predict rebuilds it, and resuming it as another architecture exits 2."""
+    import torch
+
+    root = tiny_dataset["root"]
+    ck = tmp_path / "ck"
+    arch = ["--backbone", "resnet18", "--decoder-channels", "32,16,16,8", "--novel-refresh", "0"]
+    assert main(["train", str(root), "--steps", "2", "--out", str(ck), *TRAIN, *arch]) == 0
+    m = torch.load(ck / "regressor_obj_000001.pt", weights_only=True)
+    assert m["arch"] == {"backbone": "resnet18", "decoder_channels": [32, 16, 16, 8]}
+    assert m["model"]["head.weight"].shape[1] == 8 and "layer1.2.conv1.weight" not in m["model"]  # 2 blocks, not 3
+    out = tmp_path / "pred"
+    assert main(["predict", str(root), "--checkpoint", str(ck), "--out", str(out), "--method", "r18",
+                 "--mask-threshold", "0"]) == 0
+    assert len(bop_io.load_results_csv(out / f"r18_{root.name}-test.csv")) == 4
+    capsys.readouterr()
+    assert main(["train", str(root), "--steps", "3", "--out", str(ck), "--resume", *TRAIN]) == 2
+    assert "resnet18" in capsys.readouterr().err
+    assert main(["train", str(root), "--steps", "1", "--out", str(tmp_path / "c2"), *TRAIN,
+                 "--decoder-channels", "32,16"]) == 2
+
+
+def test_refine_needs_a_model(tiny_dataset, trained, tmp_path, capsys):
+    """predict --refine-model with no such file, or --refine with a checkpoint that holds no mesh, exits 2
+    and writes no CSV; --no-refine needs none."""
+    import torch
+
+    root = tiny_dataset["root"]
+    out = tmp_path / "pred"
+    base = ["predict", str(root), "--out", str(out), "--method", "ref", "--mask-threshold", "0"]
+    assert main([*base, "--checkpoint", str(trained), "--refine-model", str(tmp_path / "nope.ply")]) == 2
+    assert "nope.ply" in capsys.readouterr().err
+    ck = torch.load(trained / "regressor_obj_000001.pt", weights_only=True)
+    ck["model_vertices"] = torch.zeros((0, 3))
+    ck["model_faces"] = torch.zeros((0, 3), dtype=torch.int32)
+    bare = tmp_path / "bare" / "regressor_obj_000001.pt"
+    bare.parent.mkdir()
+    torch.save(ck, bare)
+    assert main([*base, "--checkpoint", str(bare), "--solver", "pnp"]) == 2
+    assert "--refine" in capsys.readouterr().err
+    assert not (out / f"ref_{root.name}-test.csv").exists()
+    assert main([*base, "--checkpoint", str(bare), "--solver", "pnp", "--no-refine"]) == 0
+    assert main([*base, "--checkpoint", str(trained), "--refine-model", str(root / "models" / "obj_000001.ply")]) == 0
+
+
+def test_predict_without_detections_exits_2(tiny_dataset, trained, tmp_path, capsys):
+    """Detections of another scene only: no image of the split has one; exit 2, no CSV."""
+    root = tiny_dataset["root"]
+    (tmp_path / "dets.json").write_text(json.dumps(
+        [{"scene_id": 7, "image_id": 0, "category_id": 1, "bbox": [10, 10, 40, 40], "score": 0.9, "time": 0.01}]))
+    out = tmp_path / "pred"
+    assert main(["predict", str(root), "--checkpoint", str(trained), "--out", str(out), "--method", "nodet",
+                 "--detections", str(tmp_path / "dets.json")]) == 2
+    assert "no detection" in capsys.readouterr().err
+    assert not (out / f"nodet_{root.name}-test.csv").exists()

@@ -113,6 +113,8 @@ def main(argv=None) -> int:
                    help="RefineConfig fields for every refining solver, e.g. upscale=2,iterations=5")
     p.add_argument("--reuse", action="store_true", help="grade checkpoints already in OUT instead of training")
     p.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
+    p.add_argument("--table-from", default="", metavar="JSON,...",
+                   help="no training or grading: the table of earlier runs' OUT/throughput.json files, in order")
     p.add_argument("--section", default="Regressor training throughput (train_throughput.py)")
     args = p.parse_args(argv)
 
@@ -124,6 +126,17 @@ def main(argv=None) -> int:
     from nerfpose.regress.refine import RefineConfig
     from nerfpose.regress.solver import SolverConfig
 
+    if args.table_from:
+        runs = [json.loads(Path(f).read_text()) for f in args.table_from.split(",") if f]
+        results = [r for run in runs for r in run["results"]]
+        note = (f"Rows of {len(runs)} run(s) of this script ({args.table_from}), each with its trainings side by "
+                "side, one thread each; load averages " + ", ".join(f"{a[0]:.1f} -> {b[0]:.1f}" for a, b in
+                                                                  (run["load"] for run in runs))
+                + f" on {os.cpu_count()} cores. speed = the first variant's CPU-s/step over the row's (within a "
+                "run); solver ms: median per object, solver + refiner, wall under the load / CPU. Variants: "
+                + "; ".join(f"{v}: `{' '.join(a) or 'defaults'}`" for v, a in VARIANTS.items()
+                            if any(r["variant"] == v for r in results)))
+        return _table(results, note, args)
     types = {f.name: type(getattr(RefineConfig(), f.name)) for f in fields(RefineConfig)}
     ropt = {k: types[k](v) for k, v in (kv.split("=", 1) for kv in args.refine_options.split(",") if kv)}
     gt_root = ensure_data(args)
@@ -181,6 +194,17 @@ def main(argv=None) -> int:
     (out / "throughput.json").write_text(json.dumps({"args": vars(args), "load": [load0, load1],
                                                      "results": results}, indent=2) + "\n")
 
+    note = (f"Data: {args.data} (train {train_root}, {args.frames} frames; test {args.test_frames} views, "
+            f"{args.occluders} occluders), {args.parallel} trainings side by side, one thread each; load average "
+            f"{load0[0]:.1f} -> {load1[0]:.1f} on {os.cpu_count()} cores. speed = the first variant's CPU-s/step "
+            "over the row's; solver ms: median per object, solver + refiner, wall under the load / CPU. Variants: "
+            + "; ".join(f"{v}: `{' '.join(VARIANTS[v]) or 'defaults'}`" for v in names))
+    return _table(results, note, args)
+
+
+def _table(results: list[dict], note: str, args) -> int:
+    """Print (and with ``--record`` write) the Markdown table of ``results`` rows."""
+
     def f(x, d=3):
         return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{d}f}"
 
@@ -189,12 +213,9 @@ def main(argv=None) -> int:
     for r in results:
         lines.append(f"| {r['variant']} | {r['steps']} | {f(r['s_per_step'], 2)} | {f(r['cpu_s_per_step'], 2)} | "
                      f"{f(r['speed'], 2)}x | {r['solver']} | {f(r['ADD-0.1d'])} | {f(r['BOP_AR'])} | "
-                     f"{f(r['median_ADD_mm'], 1)} | {f(r['solver_ms_median'], 1)} / {f(r['solver_cpu_ms_median'], 1)} |")
+                     f"{f(r['median_ADD_mm'], 1)} | {f(r['solver_ms_median'], 1)} / "
+                     f"{f(r.get('solver_cpu_ms_median'), 1)} |")
     table = "\n".join(lines)
-    note = (f"Data: {args.data} (train {train_root}, {args.frames} frames; test {args.test_frames} views, "
-            f"{args.occluders} occluders), {args.parallel} trainings side by side, one thread each; load average "
-            f"{load0[0]:.1f} -> {load1[0]:.1f} on {os.cpu_count()} cores. speed = the first variant's CPU-s/step "
-            "over the row's; solver ms: median per object, solver + refiner, wall under the load / CPU. Variants: " + "; ".join(f"{v}: `{' '.join(VARIANTS[v]) or 'defaults'}`" for v in names))
     print("\n" + table + "\n\n" + note)
     if args.record:
         from results import record

@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the network's outputs (default on; --no-refine: the solver's pose)")
     parser.add_argument("--refine-model", default=None, metavar="PLY",
                         help="model the refiner renders (mm, the checkpoint's NOCS frame; default: the checkpoint's)")
-    parser.add_argument("--refine-iterations", type=int, default=5, help="refiner LM iterations (one render each)")
+    parser.add_argument("--refine-iterations", type=int, default=4, help="refiner LM iterations (one render each)")
     parser.add_argument("--mask-renderer", choices=("batched", "reconstruct"), default="batched",
                         help="silhouettes for the hypothesis scores: batched ray cast of the checkpoint's mesh, "
                              "or nerfpose.reconstruct.mask_renderer")

@@ -54,7 +54,7 @@ class RefineConfig:
         seed: RNG seed of the subsets.
     """
 
-    iterations: int = 5
+    iterations: int = 4
     upscale: int = 4
     contour_weight: float = 1.0
     nocs_weight: float = 1.0
@@ -172,6 +172,14 @@ class ContourRenderer:
         xyz = np.where(hit[:, None], origin + self.centre + np.where(hit, th, 0)[:, None] * d_obj, 0.0)
         return hit, xyz
 
+    def _occluded(self, K: np.ndarray, T: np.ndarray, us: np.ndarray, vs: np.ndarray) -> np.ndarray:
+        """Pixels (us, vs) (N,) -> hit (N,) bool (any-hit rays: cheaper than the closest hit)."""
+        d_cam = np.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], np.ones(len(us))], 1)
+        R, t = T[:3, :3], T[:3, 3]
+        rays = np.empty((len(us), 6), np.float32)
+        rays[:, :3], rays[:, 3:] = -R.T @ t - self.centre, d_cam @ R
+        return self.scene.test_occlusions(self._o3d.core.Tensor(rays), tnear=1e-3, nthreads=self.n_threads).numpy()
+
     def contour(self, K: np.ndarray, cam_from_obj: np.ndarray, n: int, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Contour of the silhouette on the (n s) x (n s) grid of ``upscaled_K(K, s)``.
 
@@ -180,8 +188,7 @@ class ContourRenderer:
 
         T = np.asarray(cam_from_obj, np.float64)
         vs, us = np.mgrid[0:n, 0:n].reshape(2, -1).astype(np.float64)
-        hit, _ = self._cast(K, T, us, vs)
-        coarse = hit.reshape(n, n)
+        coarse = self._occluded(K, T, us, vs).reshape(n, n)
         fine = np.repeat(np.repeat(coarse, s, 0), s, 1)
         k = np.ones((3, 3), np.uint8)
         c8 = coarse.astype(np.uint8)
@@ -301,6 +308,7 @@ def refine_pose(R: np.ndarray, t: np.ndarray, mask_prob: np.ndarray, nocs: np.nd
         return T
 
     Xc, m0 = prob.contour(T_of(R, t))
+    m_best = m0
     E, g, H = prob.linearise(R, t, Xc)
     E0, best = E, (R, t)
     lam = cfg.damping
@@ -314,11 +322,11 @@ def refine_pose(R: np.ndarray, t: np.ndarray, mask_prob: np.ndarray, nocs: np.nd
         if not np.all(np.isfinite(xi)):
             break
         R1, t1 = _apply(R, t, prob.centre, xi)
-        Xc1, _ = prob.contour(T_of(R1, t1))
+        Xc1, m1 = prob.contour(T_of(R1, t1))
         E1, g1, H1 = prob.linearise(R1, t1, Xc1)
         if E1 < E:
             R, t, E, g, H = R1, t1, E1, g1, H1
-            best = (R, t)
+            best, m_best = (R, t), m1
             n_acc += 1
             lam = max(lam / 3, 1e-7)
             if np.linalg.norm(xi[3:]) < 1e-5 and np.linalg.norm(xi[:3]) < 1e-3:
@@ -328,11 +336,10 @@ def refine_pose(R: np.ndarray, t: np.ndarray, mask_prob: np.ndarray, nocs: np.nd
             if lam > 1e4:
                 break
     R, t = best
-    _, m1 = prob.contour(T_of(R, t))
 
     def iou(m):
         u = (m | prob.pred_big).sum()
         return float((m & prob.pred_big).sum() / u) if u else 0.0
 
-    return RefineResult(R, t, float(E0), float(E), n_acc, {"iou0": iou(m0), "iou": iou(m1), "n_points": len(prob.uv),
+    return RefineResult(R, t, float(E0), float(E), n_acc, {"iou0": iou(m0), "iou": iou(m_best), "n_points": len(prob.uv),
                                                         "n_contour": len(Xc)})

@@ -189,3 +189,21 @@ def test_predict_without_detections_exits_2(tiny_dataset, trained, tmp_path, cap
                  "--detections", str(tmp_path / "dets.json")]) == 2
     assert "no detection" in capsys.readouterr().err
     assert not (out / f"nodet_{root.name}-test.csv").exists()
+
+
+def test_cuda_train_and_predict(tiny_dataset, tmp_path):
+    """The --device cuda paths of train and predict (skipped without a GPU)."""
+    import torch
+
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    root = tiny_dataset["root"]
+    ck = tmp_path / "ck"
+    assert main(["train", str(root), "--steps", "2", "--out", str(ck), "--device", "cuda", "--batch-size", "4",
+                 "--crop-size", "32", "--novel-pool", "16", "--backbone", "resnet18"]) == 0
+    ckpt = torch.load(ck / "regressor_obj_000001.pt", weights_only=True)
+    assert ckpt["step"] == 2 and ckpt["model"]["stem.0.weight"].device.type == "cpu"
+    out = tmp_path / "pred"
+    assert main(["predict", str(root), "--checkpoint", str(ck), "--out", str(out), "--method", "gpu",
+                 "--device", "cuda", "--mask-threshold", "0"]) == 0
+    assert len(bop_io.load_results_csv(out / f"gpu_{root.name}-test.csv")) == 4

@@ -36,12 +36,20 @@ class DemoSettings:
     reconstruct_iters: int
     reconstruct_max_size: int
     train_steps: int
-    """Regressor steps (batch 16; about 2.7 s each on one CPU core, measured here)."""
+    """Regressor steps (a fixed count, not minutes: the same figures on a loaded machine as on an idle one)."""
     occluders: int = 1
+    train_options: tuple[tuple[str, object], ...] = ()
+    """Further ``nerfpose train`` options (pipeline YAML keys), e.g. the lighter network."""
 
 
-FULL = DemoSettings(frames=100, test_frames=30, reconstruct_iters=1500, reconstruct_max_size=320, train_steps=330)
-FAST = DemoSettings(frames=24, test_frames=8, reconstruct_iters=300, reconstruct_max_size=160, train_steps=60)
+# The regressor gets most of the budget: the lighter network (ResNet18, narrow decoder, a pre-rendered
+# novel-view bank) learns less per step than the paper's ResNet34 but as much per CPU-second, its steps
+# about 1.8x cheaper (regress/design.md's throughput table; the demo's figures in benchmarks/RESULTS.md).
+_LIGHT = (("backbone", "resnet18"), ("decoder_channels", "128,64,32,32"), ("novel_refresh", 0))
+FULL = DemoSettings(frames=100, test_frames=30, reconstruct_iters=1500, reconstruct_max_size=320, train_steps=1200,
+                    train_options=_LIGHT)
+FAST = DemoSettings(frames=24, test_frames=8, reconstruct_iters=300, reconstruct_max_size=160, train_steps=400,
+                    train_options=_LIGHT)
 
 
 def pipeline_config(out: Path, synth_root: Path, s: DemoSettings) -> dict:
@@ -54,7 +62,7 @@ def pipeline_config(out: Path, synth_root: Path, s: DemoSettings) -> dict:
         "capture": {},
         "label": {},
         "reconstruct": {"iters": s.reconstruct_iters, "max_size": s.reconstruct_max_size},
-        "train": {"steps": s.train_steps},
+        "train": {"steps": s.train_steps, **dict(s.train_options)},
         "predict": {"detections": "gt"},
         "eval": {"errors": ["vsd", "mssd", "mspd", "add"]},
     }
@@ -165,7 +173,8 @@ def run_demo(out: Path, fast: bool = False, object_name: str = "blob", seed: int
         "solver_ms_median": pred.get("median_solver_ms"),
         "time_per_image_s": scores.get("bop19_average_time_per_image"),
         "wall_s": round(time.perf_counter() - t0, 1),
-        "settings": s.__dict__ | {"fast": fast, "object": object_name, "seed": seed},
+        "settings": s.__dict__ | {"train_options": dict(s.train_options), "fast": fast, "object": object_name,
+                                  "seed": seed},
         "stages": {
             "synth": {"wall_s": round(t_synth, 1)},
             "capture": {**grade_capture(scene, gt_scene), "wall_s": stages.get("capture", {}).get("wall_s")},
@@ -201,7 +210,7 @@ def print_table(d: dict) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("nerfpose_demo"), help="output folder (default ./nerfpose_demo)")
-    p.add_argument("--fast", action="store_true", help="small settings (about 9 minutes on 2 CPU cores)")
+    p.add_argument("--fast", action="store_true", help="small settings (about 4 minutes on 2 idle CPU cores)")
     p.add_argument("--object", default="blob", help="built-in object (blob, box, cylinder, dark, thin) or mesh file")
     p.add_argument("--seed", type=int, default=0)
 

@@ -9,9 +9,25 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.slow
+
+def test_demo_settings_are_options_train_accepts(tmp_path):
+    """Both demos' pipeline YAML (the lighter network's train options included) passes the pipeline's
+    check of every stage's options, and trains a fixed number of steps, not minutes."""
+    import yaml
+
+    from nerfpose.demo import FAST, FULL, pipeline_config
+    from nerfpose.pipeline import check_sections, load_config
+
+    for s in (FAST, FULL):
+        cfg_path = tmp_path / "demo_pipeline.yaml"
+        cfg_path.write_text(yaml.safe_dump(pipeline_config(tmp_path, tmp_path / "synth", s), sort_keys=False))
+        cfg = load_config(cfg_path)
+        check_sections(cfg)
+        assert cfg.sections["train"]["steps"] == s.train_steps and "time_budget" not in cfg.sections["train"]
+        assert cfg.sections["train"]["backbone"] == "resnet18"
 
 
+@pytest.mark.slow
 def test_demo_fast(tmp_path):
     out = tmp_path / "demo"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
@@ -25,8 +41,11 @@ def test_demo_fast(tmp_path):
     assert st["capture"]["rot_err_deg_median"] < 0.1 and st["capture"]["centre_err_mm_median"] < 1.0
     assert st["label"]["mask_iou_median"] > 0.85
     assert d["nerf_mask_iou"] > 0.85
-    # a fixed number of training steps (not minutes): the same figure on a loaded machine as on an idle
-    # one (0.0875 on the CPU here; 2 minutes of training under load once gave 0.0)
-    assert d["bop19_average_recall"] > 0.02
-    assert st["train"]["steps"] == 60
+    # a fixed number of training steps (not minutes): the same figures on a loaded machine as on an idle
+    # one. The floors are the issue's targets for the quick start (the figures measured are in
+    # benchmarks/RESULTS.md, "Demo"), with a margin below what the demo reached.
+    from nerfpose.demo import FAST
+
+    assert d["bop19_average_recall"] >= 0.6 and d["add_0.1d"] >= 0.5, (d["bop19_average_recall"], d["add_0.1d"])
+    assert st["train"]["steps"] == FAST.train_steps
     assert "BOP19 AR" in r.stdout

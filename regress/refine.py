@@ -196,9 +196,9 @@ class ContourRenderer:
         bv, bu = np.nonzero(band)
         if not len(bu):
             return np.zeros((0, 2)), np.zeros((0, 3)), fine
-        sub = np.arange(s)
-        fu = (bu[:, None, None] * s + sub[None, None, :] + 0 * sub[None, :, None]).ravel()
-        fv = (bv[:, None, None] * s + sub[None, :, None] + 0 * sub[None, None, :]).ravel()
+        sub = np.arange(s)  # the s x s fine pixels of each band pixel
+        fu = np.broadcast_to(bu[:, None, None] * s + sub[None, None, :], (len(bu), s, s)).ravel()
+        fv = np.broadcast_to(bv[:, None, None] * s + sub[None, :, None], (len(bv), s, s)).ravel()
         hf, xf = self._cast(upscaled_K(K, s), T, fu.astype(np.float64), fv.astype(np.float64))
         fine[fv, fu] = hf
         xyz = np.zeros(fine.shape + (3,))

@@ -4,7 +4,9 @@ CPU efficiency (measured on the 2-core development machines, see ../shared/NOTES
 prepared once into tensors (:mod:`nerfpose.regress.data`); each step augments a batch in torch and
 runs ResNet34 + decoder with bf16 autocast and channels_last (-27 % per step there); the thread count
 defaults to the free cores (``os.cpu_count() - load average``, at least 1), since oversubscribed
-threads ran 10-20x slower. CUDA is used when present (``device="auto"``).
+threads ran 10-20x slower. CUDA is used when present (``device="auto"``). ``backbone="resnet18"`` with a
+narrow decoder and ``novel_per_step=0`` (a pre-rendered bank) makes steps about 1.8x cheaper on a CPU;
+the step itself is :func:`train_step` on a :func:`sample_batch` (regress/design.md, "Throughput").
 
 The learning rate (a short linear warm-up, then a cosine; :func:`lr_at`) and the ramp-in of the
 loss's grad / normal terms follow the *progress*, ``max(step / steps, elapsed / time_budget)``, so a

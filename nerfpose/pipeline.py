@@ -234,7 +234,7 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
             sec = cfg.sections.get(st.name) or {}
             parser = verb_parser(st.argv[0], _CheckParser)
             known = {o for a in parser._actions for o in a.option_strings} - {"-h", "--help"}
-            base = st.argv[: len(st.argv) - len(_opts(sec))]
+            base = st.argv[: len(st.argv) - len(_opts(sec, st.argv[0]))]
             own = {a for a in base if a.startswith("--")} | ({st.resume_flag} if st.resume_flag else set())
             for k in sec:
                 flag = "--" + str(k).replace("_", "-")
@@ -312,13 +312,26 @@ class Stage:
     previews: list[Path] = field(default_factory=list)
 
 
-def _opts(section: dict[str, Any]) -> list[str]:
-    """{"max_frames": 50, "calibrate": True, "errors": ["mssd", "mspd"]} -> CLI options."""
+def _negatable(verb: str) -> frozenset[str]:
+    """The ``--flag`` options of ``nerfpose VERB`` that have a ``--no-flag`` (BooleanOptionalAction)."""
+    from nerfpose.cli import verb_parser
+
+    return frozenset(o for a in verb_parser(verb)._actions if isinstance(a, argparse.BooleanOptionalAction)
+                     for o in a.option_strings if not o.startswith("--no-"))
+
+
+def _opts(section: dict[str, Any], verb: str | None = None) -> list[str]:
+    """{"max_frames": 50, "calibrate": True, "errors": ["mssd", "mspd"]} -> CLI options.
+
+    ``False`` becomes ``--no-flag`` where ``nerfpose VERB`` has one (an option on by default, such as
+    predict's ``--refine``), and is left out otherwise (a plain switch is off when absent)."""
     out: list[str] = []
     for k, v in section.items():
         flag = "--" + str(k).replace("_", "-")
         if v is True:
             out.append(flag)
+        elif v is False and verb is not None and flag in _negatable(verb):
+            out.append("--no-" + flag[2:])
         elif v is False or v is None:
             continue
         elif isinstance(v, (list, tuple)):
@@ -357,21 +370,21 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
         label += ["--board", str(obj.board)]
     stages = [
         Stage("capture", [p for p in (obj.frames, obj.board, obj.camera) if p], [scene / "scene_camera.json"],
-              cap + _opts(sec["capture"]), figures=lambda: _capture_figures(scene),
+              cap + _opts(sec["capture"], "capture"), figures=lambda: _capture_figures(scene),
               previews=[scene / "preview.png"]),
         Stage("label", [scene / "rgb", scene / "scene_camera.json"],
-              [scene / "scene_gt_info.json", scene / "mask_visib"], label + _opts(sec["label"]),
+              [scene / "scene_gt_info.json", scene / "mask_visib"], label + _opts(sec["label"], "label"),
               figures=lambda: _label_figures(scene)),
         Stage("reconstruct", [scene / "rgb", scene / "mask_visib", scene / "scene_camera.json"],
               [scene / "scene_gt.json", ds_root / "models" / "models_info.json"],
               ["reconstruct", str(scene), "--obj-id", str(obj.obj_id), "--out", str(ds_root)]
-              + _opts(sec["reconstruct"]), resume_flag="--resume",
+              + _opts(sec["reconstruct"], "reconstruct"), resume_flag="--resume",
               figures=lambda: _reconstruct_figures(ds_root, obj.obj_id),
               previews=sorted((ds_root / "nerf" / "preview").glob("*.png"))[:4]),
         Stage("train", [scene / "nocs", scene / "scene_gt.json", scene / "mask_visib", ds_root / "models"], [ckpt],
               ["train", str(ds_root), "--obj-id", str(obj.obj_id), "--split", "train", "--drop-resume",
                "--out", str(ckpt.parent)]
-              + _opts(sec["train"]),
+              + _opts(sec["train"], "train"),
               resume_flag="--resume", figures=lambda: _read_json(ckpt.with_name(ckpt.stem + "_report.json")),
               previews=[ckpt.with_name(ckpt.stem + "_loss.png")]),
     ]
@@ -381,7 +394,7 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
         stages.append(Stage(
             "predict", [ckpt, ds_root / "models", obj.test_root / "test"], [csv],
             ["predict", str(obj.test_root), "--split", "test", "--method", "nerfpose", "--checkpoint", str(ckpt),
-             "--obj-id", str(obj.obj_id), "--out", str(pred_dir)] + _opts(sec["predict"]),
+             "--obj-id", str(obj.obj_id), "--out", str(pred_dir)] + _opts(sec["predict"], "predict"),
             figures=lambda: _read_json(pred_dir / "predict_report.json")))
         ev_argv = ["eval", str(csv), "--datasets-root", str(obj.test_root.parent), "--out", str(root / "eval")]
         ev_inputs = [csv, obj.test_root / "test"]
@@ -392,12 +405,12 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
             stages.append(Stage(
                 "align", [scene / "scene_gt.json", gt_train], [root / "align.json"],
                 ["align", "--pseudo-gt", str(scene / "scene_gt.json"), "--gt", str(gt_train), "--obj-id",
-                 str(obj.obj_id), "--out", str(root / "align.json")] + _opts(sec["align"]),
+                 str(obj.obj_id), "--out", str(root / "align.json")] + _opts(sec["align"], "align"),
                 figures=lambda: _align_figures(root / "align.json")))
             ev_argv += ["--align", str(root / "align.json")]
             ev_inputs.append(root / "align.json")
         stages.append(Stage(
-            "eval", ev_inputs, [root / "eval" / csv.stem / "scores_bop19.json"], ev_argv + _opts(sec["eval"]),
+            "eval", ev_inputs, [root / "eval" / csv.stem / "scores_bop19.json"], ev_argv + _opts(sec["eval"], "eval"),
             figures=lambda: _eval_figures(root / "eval" / csv.stem / "scores_bop19.json")))
     return stages
 

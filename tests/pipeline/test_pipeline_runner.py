@@ -179,3 +179,20 @@ def test_a_section_no_stage_uses_is_reported(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="nerfpose.pipeline"):
         load_config(_config(tmp_path, "eval: {errors: [mssd]}\n"))
     assert "section 'eval' is not used" in caplog.text and "p.yaml:9" in caplog.text
+
+
+def test_false_turns_off_an_option_that_is_on_by_default(tmp_path):
+    """``refine: false`` reaches predict as --no-refine (its --refine is on by default); a plain switch set
+    false (train's --compile) is left out; true is the flag itself."""
+    cfgp = _config(tmp_path, "predict: {refine: false}\ntrain: {compile: false}\n")
+    gt = tmp_path / "gt" / "train" / "000001"
+    gt.mkdir(parents=True)
+    (gt / "scene_gt.json").write_text("{}")
+    cfgp.write_text(cfgp.read_text().replace("    camera: camera.json\n", "    camera: camera.json\n    test_root: gt\n"))
+    cfg = load_config(cfgp)
+    stages = {s.name: s for s in build_stages(cfg, cfg.objects[0])}
+    assert stages["predict"].argv[-1] == "--no-refine"
+    assert not any(a.endswith("compile") for a in stages["train"].argv)
+    cfgp.write_text(cfgp.read_text().replace("refine: false", "refine: true"))
+    cfg = load_config(cfgp)
+    assert next(s for s in build_stages(cfg, cfg.objects[0]) if s.name == "predict").argv[-1] == "--refine"

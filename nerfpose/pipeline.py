@@ -416,8 +416,10 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
 
 
 def _capture_figures(scene: Path) -> dict:
+    """The capture report's counts for the pipeline report: its ``summary`` (frames, kept, dropped by
+    reason, corners, median board RMS) and the pose method."""
     r = _read_json(scene / "capture_report.json")
-    return {k: r[k] for k in ("n_frames", "n_kept", "n_dropped", "method", "median_rms_px", "drops") if k in r}
+    return {**(r.get("summary") or {}), **{k: r[k] for k in ("method", "metric") if k in r}}
 
 
 def _label_figures(scene: Path) -> dict:

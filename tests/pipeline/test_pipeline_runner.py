@@ -196,3 +196,18 @@ def test_false_turns_off_an_option_that_is_on_by_default(tmp_path):
     cfgp.write_text(cfgp.read_text().replace("refine: false", "refine: true"))
     cfg = load_config(cfgp)
     assert next(s for s in build_stages(cfg, cfg.objects[0]) if s.name == "predict").argv[-1] == "--refine"
+
+
+def test_capture_figures_come_from_the_reports_summary(tmp_path):
+    """The pipeline report's capture figures are the capture report's summary (they were read from
+    top-level keys the report does not have, so the figures were empty)."""
+    import json
+
+    from nerfpose.pipeline import _capture_figures
+
+    (tmp_path / "capture_report.json").write_text(json.dumps({
+        "method": "board", "metric": True, "frames": [{"kept": True}],
+        "summary": {"frames": 30, "kept": 29, "dropped": {"pose_uncertain": 1}, "median_board_rms_px": 0.21}}))
+    assert _capture_figures(tmp_path) == {"frames": 30, "kept": 29, "dropped": {"pose_uncertain": 1},
+                                          "median_board_rms_px": 0.21, "method": "board", "metric": True}
+    assert _capture_figures(tmp_path / "none") == {}

@@ -1,12 +1,14 @@
-"""One local Ray instance (2 CPUs, no dashboard) for all the tests of this folder: it takes 5-15 s to
-start, so it is started once, by the first test that asks for it, and shut down after the last."""
+"""One local Ray instance (2 CPUs, no dashboard) per test module of this folder: it takes 5-15 s to
+start, so each module starts it once, by its first test that asks for it, and shuts it down after its
+last. (Not ``scope="package"``: this folder is no package, so that scope lasted the whole session and
+Ray's idle workers, ~1.3 GB each, stayed up through every later test.)"""
 
 from __future__ import annotations
 
 import pytest
 
 
-@pytest.fixture(scope="package")
+@pytest.fixture(scope="module")
 def ray_local():
     """The ``ray`` module, connected to a local 2-CPU instance (skip without Ray)."""
     ray = pytest.importorskip("ray", reason="Ray is the optional extra nerfpose[cluster]")

@@ -375,6 +375,12 @@ def to_csv(groups: dict[tuple[str, str, str], list[Entry]]) -> str:
     for (ds, sp, st), g in groups.items():
         for r in summary_rows(g):
             rows.append({"dataset": ds, "split": sp, "split_type": st, **r})
+    return rows_to_csv(rows)
+
+
+def rows_to_csv(rows: Sequence[dict]) -> str:
+    """CSV text of ``rows`` (columns in first-seen order, :func:`_columns`): numbers as Python reprs,
+    None empty, text guarded against formula injection (:func:`_csv_text`)."""
     cols = _columns(rows)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")

@@ -9,10 +9,8 @@ by AP (then file name); strings from files are escaped as in the pose tables.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import html
-import io
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -141,15 +139,7 @@ def to_html_sections(groups: dict) -> str:
 
 def to_csv(groups: dict) -> str:
     """leaderboard_bop22.csv: one row per (file, track); text guarded against formula injection."""
-    from nerfpose.bop_eval.leaderboard import _columns, _csv_text
+    from nerfpose.bop_eval.leaderboard import rows_to_csv
 
-    rows = [{"dataset": ds, "split": sp, "split_type": st, "track": tr, **r}
-            for (ds, sp, st, tr), g in groups.items() for r in g]
-    cols = _columns(rows)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(cols)
-    for r in rows:
-        w.writerow(["" if r.get(c) is None else repr(r[c]) if isinstance(r[c], float)
-                    else _csv_text(r[c]) if isinstance(r[c], str) else r[c] for c in cols])
-    return buf.getvalue()
+    return rows_to_csv([{"dataset": ds, "split": sp, "split_type": st, "track": tr, **r}
+                        for (ds, sp, st, tr), g in groups.items() for r in g])

@@ -35,6 +35,7 @@ import numpy as np
 
 from nerfpose.geometry import rotvec_to_R
 from nerfpose.regress.functional import NocsMapping
+from nerfpose.regress.solver import MeshMaskRenderer
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,7 @@ def _cauchy(r: np.ndarray, sigma: float | np.ndarray) -> tuple[np.ndarray, np.nd
     return 0.5 * sigma ** 2 * np.log1p(q), 1.0 / (1.0 + q)
 
 
-class ContourRenderer:
+class ContourRenderer(MeshMaskRenderer):
     """Contour pixels of a triangle mesh (mm) and their object points, by two-level ray casting (open3d).
 
     Args:
@@ -149,15 +150,7 @@ class ContourRenderer:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, n_threads: int = 1) -> None:
-        import open3d as o3d
-
-        v = np.asarray(vertices, np.float64)
-        self.centre = 0.5 * (v.min(0) + v.max(0))
-        self.scene = o3d.t.geometry.RaycastingScene(nthreads=n_threads)
-        self.scene.add_triangles(o3d.core.Tensor((v - self.centre).astype(np.float32)),
-                                 o3d.core.Tensor(np.asarray(faces).astype(np.uint32)))
-        self.n_threads = n_threads
-        self._o3d = o3d
+        super().__init__(vertices, faces, n_threads)  # the solver's scene: centred mesh, open3d ray casting
 
     def _cast(self, K: np.ndarray, T: np.ndarray, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (us, vs) (N,) -> (hit (N,) bool, object points (N, 3) mm, 0 where no hit)."""

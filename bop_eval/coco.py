@@ -333,20 +333,11 @@ def load_coco_gt(datasets_root: str | Path, dataset: str, split: str = "test", s
                  targets: str | Path | None = None, bbox_type: str = "amodal", stream: str | None = None) -> CocoGt:
     """The COCO GT of every target scene: ``scene_gt_coco[_STREAM][_modal].json`` where present, else
     computed from the masks (:func:`scene_gt_coco`). Images are filtered to the targets, as the toolkit."""
-    from nerfpose.datasets.bop_io import load_scene_gt, load_scene_gt_info, load_test_targets
-    from nerfpose.datasets.registry import get_dataset_info
+    from nerfpose.bop_eval.data import dataset_split
+    from nerfpose.datasets.bop_io import load_scene_gt, load_scene_gt_info
     from nerfpose.datasets.streams import scene_stream, stream_file, stream_image_size
 
-    root = Path(datasets_root) / ("hb" if dataset == "hbs" else dataset)
-    if not root.is_dir():
-        raise InputError(f"dataset folder not found (datasets root {datasets_root}, dataset '{dataset}')",
-                         file=root, field="dataset")
-    info = get_dataset_info(dataset, root)
-    split_dir = root / info.split_dir_name(split, split_type)
-    if not split_dir.is_dir():
-        raise InputError("split folder not found", file=split_dir, field="split")
-    targets_path = Path(targets) if targets is not None else root / info.targets_file
-    tlist = load_test_targets(targets_path)
+    root, info, split_dir, targets_path, tlist = dataset_split(datasets_root, dataset, split, split_type, targets)
     target_images: dict[int, dict[int, None]] = {}
     for t in tlist:
         target_images.setdefault(t.scene_id, {})[t.im_id] = None

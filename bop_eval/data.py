@@ -105,6 +105,25 @@ class EvalData:
         return ddir / f"{int(self.im_id[k]):06d}{self.info.depth_ext}"
 
 
+def dataset_split(datasets_root: str | Path, dataset: str, split: str, split_type: str | None,
+                  targets: str | Path | None) -> tuple[Path, DatasetInfo, Path, Path, list]:
+    """-> (dataset folder, its DatasetInfo, split folder, targets file, targets list) of ``DATASET/SPLIT``.
+
+    ``hbs`` reads the ``hb`` folder; the targets file defaults to the dataset's (``test_targets_bop19.json``).
+    Raises :class:`InputError` naming the missing dataset or split folder.
+    """
+    root = Path(datasets_root) / ("hb" if dataset == "hbs" else dataset)
+    if not root.is_dir():
+        raise InputError(f"dataset folder not found (datasets root {datasets_root}, dataset '{dataset}')",
+                         file=root, field="dataset")
+    info = get_dataset_info(dataset, root)
+    split_dir = root / info.split_dir_name(split, split_type)
+    if not split_dir.is_dir():
+        raise InputError("split folder not found", file=split_dir, field="split")
+    targets_path = Path(targets) if targets is not None else root / info.targets_file
+    return root, info, split_dir, targets_path, load_test_targets(targets_path)
+
+
 def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test", split_type: str | None = None,
                    targets: str | Path | None = None, max_sym_disc_step: float = MAX_SYM_DISC_STEP,
                    stream: str | None = None) -> EvalData:
@@ -117,16 +136,7 @@ def load_eval_data(datasets_root: str | Path, dataset: str, split: str = "test",
         stream: per-stream layout (``scene_gt_{stream}.json``...): the stream to read; None: as
             :func:`nerfpose.datasets.streams.scene_stream` picks (classic files, the toolkit's eval stream).
     """
-    root = Path(datasets_root) / ("hb" if dataset == "hbs" else dataset)
-    if not root.is_dir():
-        raise InputError(f"dataset folder not found (datasets root {datasets_root}, dataset '{dataset}')",
-                         file=root, field="dataset")
-    info = get_dataset_info(dataset, root)
-    split_dir = root / info.split_dir_name(split, split_type)
-    if not split_dir.is_dir():
-        raise InputError("split folder not found", file=split_dir, field="split")
-    targets_path = Path(targets) if targets is not None else root / info.targets_file
-    tlist = load_test_targets(targets_path)
+    root, info, split_dir, targets_path, tlist = dataset_split(datasets_root, dataset, split, split_type, targets)
     models_dir = root / info.models_eval_dir
     models_info = load_models_info(models_dir / "models_info.json")
 

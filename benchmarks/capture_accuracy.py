@@ -47,8 +47,8 @@ from nerfpose.capture.board import load_board, save_board
 from nerfpose.capture.colmap import umeyama
 from nerfpose.capture.run import CaptureConfig, run_capture
 from nerfpose.datasets.bop_io import load_scene_camera
-from nerfpose.datasets.synth import SynthConfig, make_capture
 from nerfpose.geometry import invert_T, rotation_angle_deg
+from nerfpose.synth.generate import SynthConfig, make_capture
 
 
 def pose_errors(scene: Path, gt_scene: Path) -> tuple[np.ndarray, np.ndarray, int]:

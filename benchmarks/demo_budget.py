@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    cmd = [sys.executable, "-m", "nerfpose.cli", "demo", "--out", str(args.out), "--seed", str(args.seed)]
+    cmd = [sys.executable, "-m", "nerfpose.app.cli", "demo", "--out", str(args.out), "--seed", str(args.seed)]
     cmd += ["--fast"] if args.fast else []
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     _, err = proc.communicate()

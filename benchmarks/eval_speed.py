@@ -47,7 +47,7 @@ t_launch = float(sys.argv[1]); shim = sys.argv[2]; out = sys.argv[3]; args = sys
 if shim:
     sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f)]
     sys.path.insert(0, shim)
-from nerfpose.cli import main
+from nerfpose.app.cli import main
 import nerfpose.bop_eval.cli, nerfpose.bop_eval.data as D, nerfpose.datasets.bop_io as IO
 t_imp = time.time()
 spent = {"load": 0.0}

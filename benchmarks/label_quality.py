@@ -1,6 +1,6 @@
 """Mask quality of `nerfpose label` against exact ground truth; prints the tables.
 
-Synthetic: for each object and seed, a capture is made with ``nerfpose.datasets.synth.make_capture``
+Synthetic: for each object and seed, a capture is made with ``nerfpose.synth.generate.make_capture``
 (cached under --work), its train scene is labelled with the ``board`` method (written to a separate
 folder, so the GT masks stay untouched) and every frame's mask is compared with GT ``mask_visib``
 (no occluders in the train split): IoU median / 5th percentile / minimum, and the box error: the largest
@@ -45,8 +45,8 @@ def synth_capture(obj: str, seed: int, frames: int, size: tuple[int, int], work:
     scene folder, scene, cameras and board."""
     from nerfpose.capture.board import load_board
     from nerfpose.datasets.bop_io import load_scene_camera
-    from nerfpose.datasets.synth import SynthConfig, make_capture
     from nerfpose.labeling.scene import load_scene
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     cap = work / f"{obj}_s{seed}_f{frames}_{size[0]}x{size[1]}"
     if not (cap / "gt" / "train" / "000001" / "scene_camera.json").is_file():

@@ -19,7 +19,7 @@ Examples:
 A budget is the training loop's wall time (steps, augmentation and novel-view renders included; the
 one-off data preparation, about 10-20 s, is not). The canonical->GT offset for a reconstruction is
 computed from the train frames' pseudo-GT and GT poses (the paper's protocol) until ``nerfpose align``
-is used. The synthetic capture is made with ``nerfpose.datasets.synth.make_capture`` when ``DATA/gt`` is
+is used. The synthetic capture is made with ``nerfpose.synth.generate.make_capture`` when ``DATA/gt`` is
 missing. Results: a table on stdout and ``OUT/ablation.json``. Load is whatever the machine has:
 say so when quoting figures.
 """
@@ -41,7 +41,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 def ensure_data(args) -> Path:
     gt = Path(args.data) / "gt"
     if not (gt / "test_targets_bop19.json").is_file():
-        from nerfpose.datasets.synth import SynthConfig, make_capture
+        from nerfpose.synth.generate import SynthConfig, make_capture
 
         t0 = time.perf_counter()
         make_capture(args.data, SynthConfig(object=args.object, frames=args.frames, test_frames=args.test_frames,
@@ -159,7 +159,7 @@ def bop_ar(csv_path: Path, datasets_root: Path, out_dir: Path) -> float | None:
         import nerfpose.bop_eval.cli  # noqa: F401
     except ImportError:
         return None
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     rc = main(["eval", str(csv_path), "--datasets-root", str(datasets_root), "--out", str(out_dir)])
     f = out_dir / csv_path.stem / "scores_bop19.json"

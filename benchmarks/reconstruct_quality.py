@@ -1,6 +1,6 @@
 """OBJ-NeRF reconstruction quality over wall time on synthetic captures (and the lego subset).
 
-Per object: a synthetic capture (nerfpose.datasets.synth, 125 hemisphere frames at 320x240, 20 test
+Per object: a synthetic capture (nerfpose.synth.generate, 125 hemisphere frames at 320x240, 20 test
 views); every 5th capture frame is held out, the other 100 train. Printed: the time-to-quality curve
 (held-out mask IoU, masked PSNR, chamfer over training wall time, evaluation time excluded) and the
 final table: held-out IoU / PSNR (held-out capture frames: same slowly moving light), IoU on the test
@@ -367,7 +367,7 @@ def alignment(pseudo: dict, gt: dict) -> tuple[np.ndarray, float, float]:
 def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str = "hemisphere",
                cfg_over: dict | None = None, curve_every: int = 0, tag: str = "", log=print,
                elevation: tuple[float, float] | None = None, split: bool = False) -> dict:
-    from nerfpose.datasets.synth import SynthConfig, make_capture
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     name = Path(obj).stem if obj not in KNOWN else obj
     el = "" if elevation is None else f"_e{elevation[0]:g}-{elevation[1]:g}"

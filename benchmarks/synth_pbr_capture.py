@@ -36,8 +36,8 @@ def main() -> None:
     args = ap.parse_args()
     from nerfpose.capture.run import CaptureConfig, run_capture
     from nerfpose.datasets.bop_io import load_scene_camera
-    from nerfpose.datasets.synth import SynthConfig, make_capture
     from nerfpose.geometry import rotation_angle_deg
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     w, h = (int(x) for x in args.size.split("x"))
     work = args.work or Path(tempfile.mkdtemp(prefix="pbr_capture_"))

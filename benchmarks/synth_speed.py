@@ -35,8 +35,8 @@ def main() -> None:
     import cv2
 
     from nerfpose.capture.board import charuco_corners_mm, make_cv_board
-    from nerfpose.datasets.synth import SynthConfig, _Generator, _png_bytes
     from nerfpose.geometry import project_points
+    from nerfpose.synth.generate import SynthConfig, _Generator, _png_bytes
 
     w, h = (int(x) for x in args.size.split("x"))
     rows = []

@@ -18,7 +18,7 @@ Examples:
     python benchmarks/train_throughput.py --data DEMO/synth --train-root DEMO/runs/demo/dataset \\
         --mask-dir mask_visib --steps 300
 
-The data is made like benchmarks/pose_ablation.py's (``nerfpose.datasets.synth.make_capture``) when
+The data is made like benchmarks/pose_ablation.py's (``nerfpose.synth.generate.make_capture``) when
 ``DATA/gt`` is missing. The machine's load is whatever it is: quote ratios of one run, never figures
 of two runs, and say what the load was (it is printed).
 """
@@ -68,7 +68,7 @@ def train_all(jobs: list[tuple[str, list[str], Path]], parallel: int) -> dict[st
             name, argv, ck = pending.pop(0)
             ck.mkdir(parents=True, exist_ok=True)
             log = open(ck / "train.log", "w")
-            p = subprocess.Popen([sys.executable, "-m", "nerfpose.cli", "train", *argv, "--out", str(ck)],
+            p = subprocess.Popen([sys.executable, "-m", "nerfpose.app.cli", "train", *argv, "--out", str(ck)],
                                  env=env, stdout=log, stderr=subprocess.STDOUT)
             running[p.pid] = (name, p, ck, time.perf_counter())
         pid, status, ru = os.wait4(-1, 0)

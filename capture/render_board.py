@@ -1,6 +1,6 @@
 """Minimal exact renders of a board seen by a pinhole camera (for tests and quick benchmarks).
 
-This is not the synthetic capture generator (``nerfpose.datasets.synth``); it only warps OpenCV's
+This is not the synthetic capture generator (``nerfpose.synth.generate``); it only warps OpenCV's
 board image through the plane homography, which places the ChArUco corners to well under 0.1 px.
 
 The board image pixel (u, v) covers board coordinates ``[u, u+1) / ppm`` mm, so its centre is at

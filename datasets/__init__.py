@@ -1,7 +1,7 @@
 """BOP-format file I/O, the dataset registry and the synthetic capture generator.
 
 Floor 1 of the import graph (see docs/architecture.md): numpy, PIL, trimesh; no torch. The synthetic
-generator (:mod:`nerfpose.datasets.synth`) sits at the top floor and is not imported here.
+generator (:mod:`nerfpose.synth.generate`) sits at the top floor and is not imported here.
 """
 
 from nerfpose.datasets.bop_io import (  # noqa: F401

@@ -3,7 +3,7 @@
 Frames (mm): ``board`` (= world), ``nerf`` (the field's frame, rigid to the board: no scale), ``obj``
 (the canonical frame of :mod:`nerfpose.reconstruct.frame`). ``board_from_nerf = world_from_cam0 @ P0``.
 
-NOCS encoding (the same as the synthetic ground truth of nerfpose.datasets.synth): ``nocs = (x_obj -
+NOCS encoding (the same as the synthetic ground truth of nerfpose.synth.generate): ``nocs = (x_obj -
 min_xyz) / scale`` per axis with ``min_xyz`` of models_info and ``scale = max(size_xyz)`` (mm), stored as
 uint16 ``round(nocs * 65535)``, channels R, G, B = x, y, z, on the object's visible mask only (0
 elsewhere: read it with mask_visib). The mapping is also written in the frame JSON under ``nocs``.

@@ -1,6 +1,6 @@
 """Data-parallel training under ``torchrun`` (torch DDP): the hooks :func:`nerfpose.regress.train.train` calls.
 
-``torchrun --nproc-per-node N -m nerfpose.cli train ...`` starts N processes with ``RANK``,
+``torchrun --nproc-per-node N -m nerfpose.app.cli train ...`` starts N processes with ``RANK``,
 ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR`` and ``MASTER_PORT`` set; :func:`from_env` joins them into
 one process group (``gloo`` on CPU, ``nccl`` on CUDA, each rank on ``cuda:LOCAL_RANK``). Without
 those variables (or with ``WORLD_SIZE=1``) every hook is a no-op and training is the one-process code.

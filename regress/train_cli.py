@@ -5,7 +5,7 @@ scene_gt.json) and DATASET_ROOT/models/obj_XXXXXX.ply (the object in the NOCS fr
 and the solver's mask renders); writes checkpoints/regressor_obj_XXXXXX.pt, a CSV log beside it and a
 loss-curve PNG. Training stops after --steps, --epochs or --time-budget, whichever comes first.
 
-Under ``torchrun --nproc-per-node N -m nerfpose.cli train ...`` it trains data-parallel (DDP; gloo on
+Under ``torchrun --nproc-per-node N -m nerfpose.app.cli train ...`` it trains data-parallel (DDP; gloo on
 CPU, nccl on CUDA): --batch-size is the global batch, split across the N processes; rank 0 alone writes
 the same checkpoint files (:mod:`nerfpose.regress.distributed`).
 """

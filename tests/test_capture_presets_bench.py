@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("nerfpose.datasets.synth")
+pytest.importorskip("nerfpose.synth.generate")
 _DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 _SPEC = importlib.util.spec_from_file_location("bench_capture_accuracy", _DIR / "capture_accuracy.py")
 bench = importlib.util.module_from_spec(_SPEC)

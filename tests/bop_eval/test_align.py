@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.bop_eval.align import (
     Alignment,
     align_from_poses,
@@ -17,7 +18,6 @@ from nerfpose.bop_eval.align import (
     similarity,
 )
 from nerfpose.bop_eval.synthetic import make_estimates
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import GtInstance, Results, load_scene_gt, save_results_csv, save_scene_gt
 from nerfpose.geometry import look_at, project_to_rotation, rotation_angle_deg, rotvec_to_R
 

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
 from nerfpose.datasets.bop_io import format_results_csv
 
 NAME = "mymethod_synthbop-test.csv"

@@ -206,7 +206,7 @@ def _write(path, ents):
     (lambda e: e.update(time=e["time"] + 1.0), "[3].time"),
 ])
 def test_bad_entry_exits_2_naming_it(cds, results, tmp_path, capsys, mutate, field):
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     ents = [dict(e) for e in results["gt"]]
     mutate(ents[3])
@@ -221,7 +221,7 @@ def test_bad_entry_exits_2_naming_it(cds, results, tmp_path, capsys, mutate, fie
 
 
 def test_not_json_exits_2(cds, tmp_path, capsys):
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     f = tmp_path / "m_synthcoco-test.json"
     f.write_text('[{"scene_id": 1,\n "image_id": }]')
@@ -231,7 +231,7 @@ def test_not_json_exits_2(cds, tmp_path, capsys):
 
 def test_cli_writes_the_toolkit_files(cds, results, tmp_path, capsys):
     pytest.importorskip("pycocotools")
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     f = _write(tmp_path / "mfp_synthcoco-test.json", results["fp"])
     out = tmp_path / "out"
@@ -251,7 +251,7 @@ def test_cli_writes_the_toolkit_files(cds, results, tmp_path, capsys):
 
 
 def test_empty_segmentation_in_a_mask_file_and_json_to_bop19(cds, results, tmp_path, capsys):
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     ents = [dict(e) for e in results["gt"]]
     ents[5]["segmentation"] = {}
@@ -267,7 +267,7 @@ def test_gzipped_file(cds, results, tmp_path):
     pytest.importorskip("pycocotools")
     import gzip
 
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     f = tmp_path / "mmissing_synthcoco-test.json.gz"
     f.write_bytes(gzip.compress(json.dumps(results["missing"]).encode()))
@@ -280,7 +280,7 @@ def test_gzipped_file(cds, results, tmp_path):
 
 def test_dataset_without_coco_gt_or_masks(synth, tmp_path, capsys):
     """The pose-only synthetic dataset has neither scene_gt_coco.json nor mask_visib/: exit 2 saying so."""
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     f = _write(tmp_path / "m_synthbop-test.json", [{"scene_id": 1, "image_id": 0, "category_id": 1, "score": 0.5,
                                                     "bbox": [1, 2, 3, 4], "time": 0.1}])

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.bop_eval import leaderboard as lb
 from nerfpose.bop_eval.synthetic import make_estimates
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import format_results_csv
 
 EVIL = "x<script>alert(1)"

@@ -11,8 +11,8 @@ from nerfpose.bop_eval.synthetic_coco import make_coco_results, make_synthetic_c
 
 def test_leaderboard_bop22_tables(tmp_path, capsys):
     pytest.importorskip("pycocotools")
+    from nerfpose.app.cli import main
     from nerfpose.bop_eval.coco import evaluate_bop22, load_coco_gt
-    from nerfpose.cli import main
 
     d = make_synthetic_coco_bop(tmp_path / "ds", name="synthcoco", width=160, height=120, n_images=3,
                                 n_instances=4, seed=5)

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.bop_eval.data import load_eval_data
 from nerfpose.bop_eval.errors.mssd import mssd
 from nerfpose.bop_eval.evaluate import _pairs, _row_images, _select_bop24, evaluate
 from nerfpose.bop_eval.vsd_render import VsdRenderer
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import load_depth, load_results_csv
 
 LMO_CSV = "cnos-fastsammegapose_lmo-test_16ab01bd-f020-4194-9750-d42fc7f875d2.csv"

@@ -93,7 +93,7 @@ def test_each_stream_scores_as_its_single_stream_copy(synth, multi, stream):
 
 
 def test_cli_stream_flag(synth, multi, tmp_path, capsys):
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     root, a, b, m = multi
     res = make_estimates(a, per_gt=1, seed=2)
@@ -112,7 +112,7 @@ def test_cli_stream_flag(synth, multi, tmp_path, capsys):
 
 
 def test_fisheye_is_refused_naming_file_and_key(multi, tmp_path, capsys):
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     root, a, b, m = multi
     fish = tmp_path / "ds"
@@ -175,7 +175,7 @@ def test_coco_tracks_per_stream(tmp_path):
 
 
 def test_check_results_reads_the_stream(multi, tmp_path, capsys):
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     root, a, b, m = multi
     f = tmp_path / "m_multi-test.csv"

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.bop_eval.data import load_eval_data
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import save_results_csv
 
 ev = importlib.import_module("nerfpose.bop_eval.evaluate")  # the package exports evaluate() by that name

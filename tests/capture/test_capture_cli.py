@@ -7,8 +7,8 @@ import json
 import numpy as np
 from boardcap import make_board_capture
 
+from nerfpose.app.cli import main
 from nerfpose.capture.board import BoardSpec, save_board
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import load_capture_camera, load_scene_camera
 from nerfpose.geometry import rotation_angle_deg
 

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.capture.board import BoardSpec, save_board
 from nerfpose.capture.render_board import hemisphere_poses, render_board
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import CaptureCamera, load_scene_camera, save_capture_camera
 from nerfpose.geometry import K_from_params, invert_T, rotation_angle_deg
 

@@ -8,14 +8,14 @@ import json
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.capture.board import BoardSpec
 from nerfpose.capture.detect import FrameDetection, predict_pose_errors
 from nerfpose.capture.select import SelectConfig, quality_reasons, why_dropped
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import load_scene_camera
 from nerfpose.geometry import rotation_angle_deg
 
-synth = pytest.importorskip("nerfpose.datasets.synth")
+synth = pytest.importorskip("nerfpose.synth.generate")
 
 
 @pytest.mark.parametrize("size", [(640, 480), (1280, 720)])

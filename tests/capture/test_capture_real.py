@@ -7,9 +7,9 @@ import json
 import cv2
 import numpy as np
 
+from nerfpose.app.cli import main
 from nerfpose.capture.board import BoardSpec, save_board
 from nerfpose.capture.detect import BoardDetector
-from nerfpose.cli import main
 
 
 def _yml_K(path):

@@ -1,4 +1,4 @@
-"""Board poses and self-calibration on one small ``nerfpose.datasets.synth`` capture against its GT.
+"""Board poses and self-calibration on one small ``nerfpose.synth.generate`` capture against its GT.
 
 The capture is representative of the issue's set (640x480, hemisphere path, the object hiding part of
 the board, lens distortion on) but has 40 frames instead of 150 to stay fast; the full set (objects x
@@ -12,11 +12,11 @@ import json
 import numpy as np
 import pytest
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
 from nerfpose.datasets.bop_io import load_scene_camera
 from nerfpose.geometry import rotation_angle_deg
 
-synth = pytest.importorskip("nerfpose.datasets.synth")
+synth = pytest.importorskip("nerfpose.synth.generate")
 
 
 @pytest.fixture(scope="module")

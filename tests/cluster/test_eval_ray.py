@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.bop_eval.synthetic import make_estimates, make_synthetic_bop
-from nerfpose.cli import main
 from nerfpose.datasets.bop_io import format_results_csv
 
 LMO_CSV = "cnos-fastsammegapose_lmo-test_16ab01bd-f020-4194-9750-d42fc7f875d2.csv"

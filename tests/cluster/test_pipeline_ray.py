@@ -14,16 +14,16 @@ from pathlib import Path
 import pytest
 import yaml
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
+from nerfpose.app.pipeline import StageFailed, load_config, run_pipeline, stage_resources
 from nerfpose.errors import InputError
-from nerfpose.pipeline import StageFailed, load_config, run_pipeline, stage_resources
 
 
 class FakeCli:
     """Writes each stage's declared outputs (picklable: runs in a Ray worker)."""
 
     def __init__(self, cfg, fail: tuple[str, str] | None = None) -> None:
-        from nerfpose.pipeline import build_stages
+        from nerfpose.app.pipeline import build_stages
 
         self.fail = None if fail is None else (str(cfg.out / fail[0]), fail[1])
         self.outputs = {str(cfg.out / o.name): {s.argv[0]: s.outputs for s in build_stages(cfg, o)}
@@ -114,7 +114,7 @@ STAGES = "reconstruct,train,predict,align,eval"
 
 
 def _real_config(tmp: Path, out: Path) -> Path:
-    from nerfpose.datasets.synth import SynthConfig, make_capture
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     objs = []
     for shape, seed in (("blob", 5), ("box", 6)):

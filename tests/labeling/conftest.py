@@ -11,7 +11,7 @@ import pytest
 @pytest.fixture(scope="session")
 def tiny_capture(tmp_path_factory) -> Path:
     """OUT of ``make_capture`` (blob on the default board, 12 frames at 160x120, seed 0)."""
-    synth = pytest.importorskip("nerfpose.datasets.synth")
+    synth = pytest.importorskip("nerfpose.synth.generate")
     out = tmp_path_factory.mktemp("synth") / "cap"
     synth.make_capture(out, synth.SynthConfig(object="blob", frames=12, test_frames=0, seed=0, width=160,
                                               height=120))

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
 from nerfpose.datasets.bop_io import load_mask, load_rgb, load_scene_camera, load_scene_gt_info, save_png
 from nerfpose.labeling.board_method import BoardConfig, label_board
 from nerfpose.labeling.hull import mask_iou

@@ -15,8 +15,8 @@ def test_demo_settings_are_options_train_accepts(tmp_path):
     check of every stage's options, and trains a fixed number of steps, not minutes."""
     import yaml
 
-    from nerfpose.demo import FAST, FULL, pipeline_config
-    from nerfpose.pipeline import check_sections, load_config
+    from nerfpose.app.demo import FAST, FULL, pipeline_config
+    from nerfpose.app.pipeline import check_sections, load_config
 
     for s in (FAST, FULL):
         cfg_path = tmp_path / "demo_pipeline.yaml"
@@ -31,7 +31,7 @@ def test_demo_settings_are_options_train_accepts(tmp_path):
 def test_demo_fast(tmp_path):
     out = tmp_path / "demo"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
-    r = subprocess.run([sys.executable, "-m", "nerfpose.cli", "demo", "--fast", "--out", str(out)], env=env,
+    r = subprocess.run([sys.executable, "-m", "nerfpose.app.cli", "demo", "--fast", "--out", str(out)], env=env,
                        capture_output=True, text=True, timeout=1500)
     assert r.returncode == 0, r.stderr[-3000:]
     d = json.loads((out / "demo_report.json").read_text())
@@ -44,7 +44,7 @@ def test_demo_fast(tmp_path):
     # a fixed number of training steps (not minutes): the same figures on a loaded machine as on an idle
     # one. The floors are the issue's targets for the quick start (the figures measured are in
     # benchmarks/RESULTS.md, "Demo"), with a margin below what the demo reached.
-    from nerfpose.demo import FAST
+    from nerfpose.app.demo import FAST
 
     assert d["bop19_average_recall"] >= 0.6 and d["add_0.1d"] >= 0.5, (d["bop19_average_recall"], d["add_0.1d"])
     assert st["train"]["steps"] == FAST.train_steps

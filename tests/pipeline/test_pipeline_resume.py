@@ -33,12 +33,12 @@ def _write_config(path: Path, synth: Path, out: Path) -> None:
 
 
 def _pipeline(cfg: Path, env: dict) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "nerfpose.cli", "pipeline", str(cfg)], env=env,
+    return subprocess.Popen([sys.executable, "-m", "nerfpose.app.cli", "pipeline", str(cfg)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
 
 def test_kill_during_reconstruct_then_resume(tmp_path):
-    from nerfpose.datasets.synth import SynthConfig, make_capture
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     synth = tmp_path / "synth"
     make_capture(synth, SynthConfig(object="blob", frames=14, test_frames=3, occluders=0, seed=5))

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
+from nerfpose.app.pipeline import STAGES, StageFailed, build_stages, hash_paths, load_config, run_pipeline
 from nerfpose.errors import InputError
-from nerfpose.pipeline import STAGES, StageFailed, build_stages, hash_paths, load_config, run_pipeline
 
 
 def _config(tmp_path: Path, extra: str = "") -> Path:
@@ -176,7 +176,7 @@ def test_align_section_reaches_the_align_command(tmp_path):
 
 
 def test_a_section_no_stage_uses_is_reported(tmp_path, caplog):
-    with caplog.at_level("WARNING", logger="nerfpose.pipeline"):
+    with caplog.at_level("WARNING", logger="nerfpose.app.pipeline"):
         load_config(_config(tmp_path, "eval: {errors: [mssd]}\n"))
     assert "section 'eval' is not used" in caplog.text and "p.yaml:9" in caplog.text
 
@@ -203,7 +203,7 @@ def test_capture_figures_come_from_the_reports_summary(tmp_path):
     top-level keys the report does not have, so the figures were empty)."""
     import json
 
-    from nerfpose.pipeline import _capture_figures
+    from nerfpose.app.pipeline import _capture_figures
 
     (tmp_path / "capture_report.json").write_text(json.dumps({
         "method": "board", "metric": True, "frames": [{"kept": True}],

@@ -48,7 +48,7 @@ def make_cup():
     (texture that photometric consistency can place)."""
     import trimesh
 
-    from nerfpose.datasets.synth_objects import _lathe
+    from nerfpose.synth.objects import _lathe
 
     prof = [(0.0, -20.0), (30.0, -20.0), (30.0, 20.0), (27.0, 20.0), (27.0, -16.0), (0.0, -16.0)]
     v, f, _ = _lathe(prof, 48, seg=2.5)

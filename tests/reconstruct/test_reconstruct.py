@@ -16,7 +16,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scenegen import hemisphere_cams, make_scene, write_scene  # noqa: E402
 
-from nerfpose.cli import main  # noqa: E402
+from nerfpose.app.cli import main  # noqa: E402
 from nerfpose.errors import InputError  # noqa: E402
 from nerfpose.reconstruct import export  # noqa: E402
 from nerfpose.reconstruct.frame import canonical_frame  # noqa: E402
@@ -221,8 +221,8 @@ def test_surface_level_calibrated_on_masks(tiny):
 
 
 def test_srgb_curve_matches_the_synth_renderer():
-    from nerfpose.datasets.synth_scene import linear_to_srgb
     from nerfpose.reconstruct.appearance import linear_from_srgb, srgb_from_linear
+    from nerfpose.synth.scene import linear_to_srgb
 
     x = np.linspace(0, 1, 101)
     assert np.allclose(srgb_from_linear(torch.as_tensor(x)).numpy(), linear_to_srgb(x), atol=2e-3)  # a LUT

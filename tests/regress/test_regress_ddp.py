@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
 from nerfpose.datasets import bop_io
 from nerfpose.regress.distributed import Dist, from_env
 
@@ -41,7 +41,7 @@ def test_torchrun_two_cpu_processes_train_a_checkpoint_that_predicts(tiny_datase
     root, ck = tiny_dataset["root"], tmp_path / "ck"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
-                           "-m", "nerfpose.cli", "train", str(root), "--steps", "3", "--batch-size", "4",
+                           "-m", "nerfpose.app.cli", "train", str(root), "--steps", "3", "--batch-size", "4",
                            "--out", str(ck), *TRAIN], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     # rank 0 alone wrote the files: one report (printed once), the usual set, nothing else

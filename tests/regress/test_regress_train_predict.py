@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from nerfpose.cli import main
+from nerfpose.app.cli import main
 from nerfpose.datasets import bop_io
 
 TRAIN = ["--batch-size", "4", "--crop-size", "32", "--threads", "1", "--amp", "off", "--novel-pool", "16"]

@@ -18,7 +18,7 @@ from nerfpose.errors import InputError
 
 # verb -> (module, one-line help). Keep sorted by pipeline order.
 VERBS: dict[str, tuple[str, str]] = {
-    "synth": ("nerfpose.datasets.synth_cli", "make a synthetic capture with exact ground truth"),
+    "synth": ("nerfpose.synth.cli", "make a synthetic capture with exact ground truth"),
     "board": ("nerfpose.capture.board_cli", "print a ChArUco/ArUco board at true scale (PNG/PDF)"),
     "capture": ("nerfpose.capture.cli", "frames/video + board -> intrinsics and camera poses (BOP scene)"),
     "label": ("nerfpose.labeling.cli", "automatic object masks and boxes for a captured scene"),
@@ -29,8 +29,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "check-results": ("nerfpose.bop_eval.check_cli", "validate a result CSV as the BOP server would"),
     "leaderboard": ("nerfpose.bop_eval.leaderboard_cli", "evaluate many CSVs into a leaderboard"),
     "align": ("nerfpose.bop_eval.align_cli", "canonical -> CAD frame offset for CAD-free predictions"),
-    "pipeline": ("nerfpose.pipeline", "run capture -> label -> reconstruct -> train -> predict -> eval"),
-    "demo": ("nerfpose.demo", "the whole pipeline on a synthetic capture"),
+    "pipeline": ("nerfpose.app.pipeline", "run capture -> label -> reconstruct -> train -> predict -> eval"),
+    "demo": ("nerfpose.app.demo", "the whole pipeline on a synthetic capture"),
 }
 
 

@@ -35,8 +35,8 @@ NOCS: ``nocs = (xyz_obj - nocs_min_mm) / nocs_scale_mm`` per axis, where ``nocs_
 mask_visib pixels only (0 elsewhere; read it together with mask_visib). The mapping is also in
 synth_info.json (``nocs``).
 
-Renderers (``SynthConfig.renderer``): ``basic`` (:mod:`nerfpose.datasets.synth_scene`) or ``pbr``
-(:mod:`nerfpose.datasets.synth_pbr`: Mitsuba 3 path tracing of the same scene in a room, with the room's
+Renderers (``SynthConfig.renderer``): ``basic`` (:mod:`nerfpose.synth.scene`) or ``pbr``
+(:mod:`nerfpose.synth.pbr`: Mitsuba 3 path tracing of the same scene in a room, with the room's
 walls in the GT depth); the trajectory, object, board, lights, occluders and GT are shared.
 
 Ground truth is rendered with :class:`nerfpose.render.MeshRenderer` at OpenCV pixel centres from the
@@ -57,8 +57,10 @@ import numpy as np
 from nerfpose.atomic import atomic_dir
 from nerfpose.capture.board import BoardSpec, save_board
 from nerfpose.datasets import bop_io
-from nerfpose.datasets.synth_objects import KNOWN_OBJECTS, SynthObject, get_object, mesh_diameter
-from nerfpose.datasets.synth_scene import (
+from nerfpose.errors import InputError
+from nerfpose.geometry import invert_T, look_at, make_T
+from nerfpose.synth.objects import KNOWN_OBJECTS, SynthObject, get_object, mesh_diameter
+from nerfpose.synth.scene import (
     Foreground,
     Light,
     RayCaster,
@@ -66,8 +68,6 @@ from nerfpose.datasets.synth_scene import (
     plane_hits,
     render_colour,
 )
-from nerfpose.errors import InputError
-from nerfpose.geometry import invert_T, look_at, make_T
 
 log = logging.getLogger(__name__)
 
@@ -104,8 +104,8 @@ class SynthConfig:
         focal: focal length as a multiple of the image width.
         depth_scale: mm per unit of the depth PNGs.
         object_yaw_deg: yaw of the object on the board (None: drawn from the seed).
-        renderer: ``basic`` (:mod:`synth_scene`: ray cast, Lambertian, hard shadows) or ``pbr``
-            (:mod:`synth_pbr`: Mitsuba 3 path tracing; needs ``nerfpose[pbr]``). The same scene and GT.
+        renderer: ``basic`` (:mod:`nerfpose.synth.scene`: ray cast, Lambertian, hard shadows) or ``pbr``
+            (:mod:`nerfpose.synth.pbr`: Mitsuba 3 path tracing; needs ``nerfpose[pbr]``). The same scene and GT.
         spp: pbr samples per pixel. pbr_variant: ``auto`` | ``llvm_ad_rgb`` | ``scalar_rgb``.
         threads: pbr render threads (1: byte-identical output per seed and variant).
         jpeg_quality: 0 (PNG pixels as rendered) or 1..100: the frames go through JPEG at that quality.
@@ -404,7 +404,7 @@ def make_test_views(kind: str, n: int, target: np.ndarray, d0: float, rng: np.ra
 
 
 def _occluder_library() -> list[SynthObject]:
-    from nerfpose.datasets.synth_objects import (
+    from nerfpose.synth.objects import (
         _box_mesh,
         _cylinder_mesh,
         _finish,
@@ -683,7 +683,7 @@ class _Generator:
         self.light_rng_seed = [cfg.seed, 98]
         self.pbr = None
         if cfg.renderer == "pbr":
-            from nerfpose.datasets.synth_pbr import PbrScene
+            from nerfpose.synth.pbr import PbrScene
 
             lib = [(o, o.material) for o, _, _ in _occluders()] if cfg.occluders > 0 else []
             self.pbr = PbrScene(self.obj, self.board_from_obj, self.board, self.Kc, self.W + 2 * self.margin,
@@ -719,7 +719,7 @@ class _Generator:
             lin = render_colour(self.Kc, cam_from_world, Wc, Hc, self.board, fgs, light, shadows=cfg.shadows,
                                 plane=plane)
         else:
-            from nerfpose.datasets.synth_pbr import background_depth, exposure_poses
+            from nerfpose.synth.pbr import background_depth, exposure_poses
 
             world_from_cams = invert_T(cam_from_world)[None]
             if split == "train" and cfg.blur_px > 0 and len(poses) > 1:
@@ -838,7 +838,7 @@ def make_capture(out_dir: str | Path, cfg: SynthConfig | None = None,
             bop_io.save_scene_gt_info(scene / "scene_gt_info.json", infos)
         bop_io.save_test_targets(gt / "test_targets_bop19.json", targets)
         info = {
-            "generator": "nerfpose.datasets.synth",
+            "generator": "nerfpose.synth.generate",
             "renderer": cfg.renderer if gen.pbr is None else f"pbr (Mitsuba {gen.pbr.version}, {gen.pbr.variant})",
             "object": gen.obj.name,
             "object_source": gen.obj.source,

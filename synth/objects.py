@@ -63,7 +63,7 @@ class SynthObject:
         symmetries_discrete: (S, 4, 4) ``obj_from_obj`` transforms (identity not listed).
         symmetries_continuous: list of (axis (3,), offset (3,) mm).
         source: where it came from (``procedural`` or the mesh path).
-        material: its surface for the pbr renderer (``synth_pbr.MATERIALS``: matte, plastic, satin,
+        material: its surface for the pbr renderer (``nerfpose.synth.pbr.MATERIALS``: matte, plastic, satin,
             glaze, metal, chrome); the basic renderer shades every object Lambertian.
     """
 

@@ -1,9 +1,9 @@
 """Physically based renderer of the synthetic capture generator (Mitsuba 3 path tracing on the CPU).
 
 ``SynthConfig(renderer="pbr")`` renders the colour images of the same scene description as the basic
-renderer (:mod:`nerfpose.datasets.synth_scene`): the object (or mesh file) standing on the printed board,
+renderer (:mod:`nerfpose.synth.scene`): the object (or mesh file) standing on the printed board,
 the wooden table, the capture's trajectory, the test views' occluders, the per-frame light of
-:func:`nerfpose.datasets.synth.make_light`, with light transport by Monte Carlo path tracing:
+:func:`nerfpose.synth.generate.make_light`, with light transport by Monte Carlo path tracing:
 
 * lights: a square area light (``LIGHT_SIZE_MM``) at the frame's light position facing the object (soft
   shadows), and an environment (a procedural sky seen through the room's open top; ``Light.ambient``
@@ -18,7 +18,7 @@ the wooden table, the capture's trajectory, the test views' occluders, the per-f
 * ``spp`` samples per pixel, box-filtered over the pixel's area (as a sensor integrates its pixel);
   motion blur by averaging sub-frames along the camera path (the ground truth is the middle pose).
 
-Sensor noise, exposure gain, lens distortion and JPEG are applied by :mod:`nerfpose.datasets.synth` to
+Sensor noise, exposure gain, lens distortion and JPEG are applied by :mod:`nerfpose.synth.generate` to
 the linear image this module returns, as for the basic renderer. The ground truth (depth, masks, NOCS)
 is rendered by :class:`nerfpose.render.MeshRenderer` as for the basic renderer; the background depth
 (:meth:`PbrScene.background_depth`: the plane z = 0 and the walls) is the room's, analytically.
@@ -190,7 +190,7 @@ def _srgb8(linear: np.ndarray) -> np.ndarray:
 def board_albedo(spec: BoardSpec) -> tuple[np.ndarray, tuple[float, float, float, float]]:
     """(H, W, 3) uint8 sRGB albedo of the board's paper (the basic renderer's ink and paper, its texels)
     and the paper's extent (x0, y0, x1, y1) mm."""
-    from nerfpose.datasets.synth_scene import BOARD_PX_PER_MM, INK, PAPER, PAPER_TINT, board_texture
+    from nerfpose.synth.scene import BOARD_PX_PER_MM, INK, PAPER, PAPER_TINT, board_texture
 
     tex, ext = board_texture(spec)
     hpx = int(round((ext[3] - ext[1]) * BOARD_PX_PER_MM))
@@ -203,7 +203,7 @@ def board_albedo(spec: BoardSpec) -> tuple[np.ndarray, tuple[float, float, float
 @lru_cache(maxsize=2)
 def table_albedo() -> tuple[np.ndarray, tuple[float, float]]:
     """(H, W, 3) uint8 sRGB of the basic renderer's wood table texture, and its size (x, y) mm."""
-    from nerfpose.datasets.synth_scene import TABLE_MM, table_texture
+    from nerfpose.synth.scene import TABLE_MM, table_texture
 
     t = table_texture()
     tH, tW = int(round(TABLE_MM[1] * t.px_per_mm)), int(round(TABLE_MM[0] * t.px_per_mm))
@@ -728,7 +728,7 @@ def background_depth(K: np.ndarray, cam_from_world: np.ndarray, width: int, heig
                      centre_xy: np.ndarray) -> np.ndarray:
     """(H, W) float64 Z depth (mm) of the room at OpenCV pixel centres: the plane z = 0 (board, table,
     floor) and the four walls, 0 where the ray leaves through the open top."""
-    from nerfpose.datasets.synth_scene import plane_hits
+    from nerfpose.synth.scene import plane_hits
 
     _, _, Z, _, hit = plane_hits(K, cam_from_world, width, height)
     depth = np.where(hit, Z, np.inf)

@@ -3,7 +3,7 @@
 Writes OUT/capture/ (frames/, board.yaml, camera.json: what a real capture has) and OUT/gt/ (a BOP
 dataset root: models, train/000001 = the capture frames with every ground truth, test/000001 = held-out
 views with occluders and other lighting, test_targets_bop19.json, synth_info.json). Deterministic for a
-seed. See nerfpose.datasets.synth for the layout and conventions.
+seed. See nerfpose.synth.generate for the layout and conventions.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from nerfpose.datasets.synth_objects import KNOWN_OBJECTS
+    from nerfpose.synth.objects import KNOWN_OBJECTS
 
     parser.add_argument("out", metavar="OUT", help="output folder (replaced atomically when it exists)")
     parser.add_argument("--object", default="blob",
@@ -60,8 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from nerfpose.capture.board import load_board
-    from nerfpose.datasets.synth import SynthConfig, make_capture
     from nerfpose.progress import progress_bar as tqdm
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     board = load_board(args.board) if args.board else None
     w, h = args.size

@@ -15,12 +15,12 @@ import pytest
 
 mi = pytest.importorskip("mitsuba", reason="the pbr renderer needs nerfpose[pbr] (Mitsuba 3)")
 
-from nerfpose.cli import main  # noqa: E402
+from nerfpose.app.cli import main  # noqa: E402
 from nerfpose.datasets import bop_io  # noqa: E402
-from nerfpose.datasets import synth_pbr as sp  # noqa: E402
-from nerfpose.datasets.synth import SynthConfig, _Generator, make_capture, make_light  # noqa: E402
 from nerfpose.errors import InputError  # noqa: E402
 from nerfpose.geometry import invert_T, rotation_angle_deg  # noqa: E402
+from nerfpose.synth import pbr as sp  # noqa: E402
+from nerfpose.synth.generate import SynthConfig, _Generator, make_capture, make_light  # noqa: E402
 
 TINY = dict(width=160, height=120, renderer="pbr", spp=4)
 
@@ -43,7 +43,7 @@ def test_pixels_align_with_the_mesh_and_room(obj):
         aov = gen.pbr.aov(invert_T(cam_from_world), _light(gen, "train", i), [])
         si, dist = aov[..., 0], aov[..., 1].astype(np.float64)
         np.testing.assert_array_equal(si == obj_index, vg.mask)
-        # Mitsuba's depth AOV: the distance along its square-pixel ray (x, y fy / fx, 1) (synth_pbr._set_camera)
+        # Mitsuba's depth AOV: the distance along its square-pixel ray (x, y fy / fx, 1) (nerfpose.synth.pbr._set_camera)
         # from the near plane
         K = gen.K
         x = (np.arange(gen.W) - K[0, 2]) / K[0, 0]
@@ -141,7 +141,7 @@ def test_variant_falls_back_to_scalar_with_a_warning(monkeypatch, caplog):
 
 def test_atlas_reproduces_the_colour_function():
     """The baked atlas, sampled bilinearly at a triangle's interior points, gives the object's colour."""
-    from nerfpose.datasets.synth_objects import procedural_object
+    from nerfpose.synth.objects import procedural_object
 
     o = procedural_object("box")
     at = sp.object_atlas(o)

@@ -9,13 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
+from nerfpose.app.cli import main
 from nerfpose.capture.board import BoardSpec, charuco_corners_mm, load_board, make_cv_board
-from nerfpose.cli import main
 from nerfpose.datasets import bop_io
-from nerfpose.datasets.synth import SynthConfig, make_capture
 from nerfpose.errors import InputError
 from nerfpose.geometry import make_T, project_points
 from nerfpose.render import MeshRenderer
+from nerfpose.synth.generate import SynthConfig, make_capture
 
 TINY = dict(width=160, height=120)
 
@@ -241,7 +241,7 @@ def test_same_seed_identical_different_seed_differs(tmp_path, renderer):
 
 
 def test_objects_and_symmetries():
-    from nerfpose.datasets.synth_objects import KNOWN_OBJECTS, procedural_object
+    from nerfpose.synth.objects import KNOWN_OBJECTS, procedural_object
 
     rng = np.random.default_rng(0)
     for name in KNOWN_OBJECTS:
@@ -281,8 +281,8 @@ def test_concave_objects_are_closed_open_topped_and_textured_inside():
     upwards (+z), and a texture inside it; the elevation option keeps the capture path in its range."""
     import trimesh
 
-    from nerfpose.datasets.synth import make_test_views, make_trajectory
-    from nerfpose.datasets.synth_objects import procedural_object
+    from nerfpose.synth.generate import make_test_views, make_trajectory
+    from nerfpose.synth.objects import procedural_object
 
     for name, depth in (("cup", 80.0), ("bowl", 25.0)):
         o = procedural_object(name)

@@ -224,7 +224,7 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
     """Every stage's options, before any stage runs: each key of a section must be an option of that
     stage's command that the pipeline does not set itself, and the command line the pipeline will run
     must parse (types, choices). Raises :class:`InputError` naming the file, line and ``STAGE/KEY``."""
-    from nerfpose.cli import verb_parser
+    from nerfpose.app.cli import verb_parser
 
     lines = lines or {}
     used: set[str] = set()
@@ -314,7 +314,7 @@ class Stage:
 
 def _negatable(verb: str) -> frozenset[str]:
     """The ``--flag`` options of ``nerfpose VERB`` that have a ``--no-flag`` (BooleanOptionalAction)."""
-    from nerfpose.cli import verb_parser
+    from nerfpose.app.cli import verb_parser
 
     return frozenset(o for a in verb_parser(verb)._actions if isinstance(a, argparse.BooleanOptionalAction)
                      for o in a.option_strings if not o.startswith("--no-"))
@@ -523,7 +523,7 @@ def run_pipeline(cfg: PipelineConfig, run_cli: Callable[[list[str]], int] | None
     parallel as chains of Ray tasks (:func:`_run_ray`); the report is the same, plus a ``ray`` entry.
     """
     if run_cli is None:
-        from nerfpose.cli import main as run_cli
+        from nerfpose.app.cli import main as run_cli
     cfg.out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     report: dict[str, Any] = {"config": str(cfg.path), "version": __version__, "objects": {}}

@@ -134,8 +134,8 @@ def grade_reconstruction(ds_root: Path, scene: Path, gt_scene: Path, obj_id: int
 def run_demo(out: Path, fast: bool = False, object_name: str = "blob", seed: int = 0,
              settings: DemoSettings | None = None) -> dict:
     """Make a synthetic capture, run the pipeline on it and grade every stage. Returns the report."""
-    from nerfpose.datasets.synth import SynthConfig, make_capture
-    from nerfpose.pipeline import load_config, run_pipeline
+    from nerfpose.app.pipeline import load_config, run_pipeline
+    from nerfpose.synth.generate import SynthConfig, make_capture
 
     s = settings or (FAST if fast else FULL)
     t0 = time.perf_counter()

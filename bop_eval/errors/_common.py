@@ -27,9 +27,70 @@ def chunks(n_pairs: int, per_pair: int, budget: int = 2_000_000):
         yield slice(a, min(n_pairs, a + step))
 
 
-#: Up to this many symmetries MSSD / MSPD evaluate every (symmetry, point) densely (batched matmul);
+#: Up to this many symmetries MSSD / MSPD evaluate every (symmetry, point) (:func:`filtered_max`);
 #: beyond it the min over symmetries is pruned (:func:`min_sym_max_pts`).
 DENSE_MAX_SYM = 8
+
+#: Unit roundoff of float64 (2**-53): the error bounds of :func:`filtered_max`'s callers are multiples of it.
+U64 = 2.0 ** -53
+
+
+def filtered_max(n_rows: int, n_pts: int, approx_block, exact_at, eps: np.ndarray, safe: np.ndarray,
+                 budget: int = 262_144) -> np.ndarray:
+    """``out[r] = max_p exact(r, p)`` over every point ``p``, exactly, computing ``exact`` at few points.
+
+    ``approx_block(rows)`` -> (C, N) values that differ from the exact ones by at most ``eps[r]`` at
+    every point of a ``safe`` row (a fast form: one matrix product); ``exact_at(rows, pts)`` -> the
+    exact values at (row, point) pairs ((M,) each), computed element-wise so that a value does not
+    depend on which other elements are computed with it.
+
+    Exactness: let ``p*`` be the exact argmax and ``q`` the approximate one; then ``approx(p*) >=
+    exact(p*) - eps >= exact(q) - eps >= approx(q) - 2 eps``. So every point with ``approx >=
+    max approx - 2 eps`` (nearly always one point) is evaluated exactly, and their max is the exact
+    max over all points, to the bit. Rows that are not ``safe``, or whose approximation is not finite,
+    are evaluated exactly at every point (NaN where numpy's max gives NaN).
+
+    Args:
+        n_rows, n_pts: R rows, N points. eps: (R,) float64 >= 0. safe: (R,) bool.
+        budget: approximate values per block.
+
+    Returns:
+        (R,) float64.
+    """
+    out = np.empty(n_rows)
+    every = np.arange(n_pts)
+
+    def dense(rows):
+        step = max(1, budget // max(1, n_pts))
+        for a in range(0, len(rows), step):
+            rs = rows[a:a + step]
+            v = exact_at(np.repeat(rs, n_pts), np.tile(every, len(rs)))
+            out[rs] = v.reshape(len(rs), n_pts).max(axis=1)
+
+    dense(np.flatnonzero(~safe))
+    rows = np.flatnonzero(safe)
+    step = max(1, budget // max(1, n_pts))
+    for a in range(0, len(rows), step):
+        rs = rows[a:a + step]
+        G = approx_block(rs)
+        am = G.argmax(axis=1)
+        lim = G[np.arange(len(rs)), am] - 2.0 * eps[rs]
+        ok = np.isfinite(lim)
+        if not ok.all():
+            dense(rs[~ok])
+            rs, G, lim, am = rs[ok], G[ok], lim[ok], am[ok]
+        if len(rs) == 0:
+            continue
+        near = G >= lim[:, None]
+        one = np.count_nonzero(near, axis=1) == 1  # the approximate argmax alone: evaluate it
+        out[rs[one]] = exact_at(rs[one], am[one])
+        if not one.all():
+            ci, pi = np.nonzero(near[~one])
+            r = rs[~one][ci]
+            v = exact_at(r, pi)
+            starts = np.r_[0, np.flatnonzero(np.diff(ci)) + 1]
+            out[r[starts]] = np.maximum.reduceat(v, starts)
+    return out
 
 
 def probe_points(pts: np.ndarray, n_dirs: int = 48) -> np.ndarray:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from nerfpose.bop_eval.errors._common import min_sym_max_pts, probe_points
+from nerfpose.bop_eval.errors._common import filtered_max, min_sym_max_pts, probe_points
 from nerfpose.bop_eval.errors.mspd import mspd
 from nerfpose.bop_eval.errors.mssd import mssd
 from nerfpose.bop_eval.symmetry import symmetry_transforms
@@ -141,3 +141,74 @@ def test_probe_points_coarse_first():
     assert len(np.unique(pr)) == len(pr) and len(pr) > 16
     d = np.linalg.norm(pts - 0.5 * (pts.min(0) + pts.max(0)), axis=1)
     assert set(np.argsort(-d)[:8]) == set(pr[:8])
+
+
+def _few_sym_case(seed, n_pairs=80):
+    """A box with 4 symmetries (the dense-filtered path, <= DENSE_MAX_SYM) and pairs from exact GT copies
+    (every point ties) and 1e-15 perturbations to far off."""
+    rng = np.random.default_rng(seed)
+    g = np.linspace(-1, 1, 9)
+    box = np.array([[x, y, z] for x in g for y in g for z in g]) * [40.0, 25.0, 15.0]
+    pts = box + rng.normal(size=box.shape) * 1e-3
+    sR, sT = symmetry_transforms(np.stack([make_T(axis_angle_to_R(np.array(a), math.pi), np.zeros(3))
+                                           for a in ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0])]), [])
+    Rg = rotvec_to_R(rng.normal(size=(n_pairs, 3)) * 2)
+    tg = np.c_[rng.uniform(-100, 100, n_pairs), rng.uniform(-80, 80, n_pairs), rng.uniform(300, 1200, n_pairs)]
+    scale = rng.choice([0.0, 1e-15, 1e-9, 1e-3, 0.05, 0.5, 2.0], n_pairs)
+    Re = Rg @ rotvec_to_R(rng.normal(size=(n_pairs, 3)) * scale[:, None])
+    te = tg + rng.normal(size=(n_pairs, 3)) * (scale[:, None] * 20)
+    return pts, sR, sT, Re, te, Rg, tg
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_few_symmetries_filtered_equals_dense_to_the_bit(seed):
+    """Up to DENSE_MAX_SYM symmetries (one matrix-product approximation, exact values where the max can
+    be): equal to the element-wise formula over every point, GT copies (all points tie) included."""
+    pts, sR, sT, Re, te, Rg, tg = _few_sym_case(seed)
+    assert 1 < len(sR) <= 8
+    for S in (1, len(sR)):
+        got_s = mssd(Re, te, Rg, tg, pts, sR[:S], sT[:S])
+        got_p = mspd(Re, te, Rg, tg, K, pts, sR[:S], sT[:S])
+        assert np.array_equal(got_s, _dense_mssd(Re, te, Rg, tg, pts, sR[:S], sT[:S]))
+        assert np.array_equal(got_p, _dense_mspd(Re, te, Rg, tg, K, pts, sR[:S], sT[:S]))
+    assert np.sum(got_s == 0.0) >= 3  # exact GT copies
+
+
+def test_few_symmetries_unsafe_pairs_are_dense():
+    pts, sR, sT, Re, te, Rg, tg = _few_sym_case(2, n_pairs=10)
+    Re[0, 0, 0] = np.nan
+    te[1, 2] = np.inf
+    tg[2] = [0.0, 0.0, 20.0]  # the box (half-diagonal ~50 mm) reaches z <= 0
+    tg[3] = [0.0, 0.0, -500.0]
+    te[4] = [1e200, 0.0, 500.0]
+    with np.errstate(all="ignore"):
+        got_p = mspd(Re, te, Rg, tg, K, pts, sR, sT)
+        want_p = _dense_mspd(Re, te, Rg, tg, K, pts, sR, sT)
+        got_s = mssd(Re, te, Rg, tg, pts, sR, sT)
+        want_s = _dense_mssd(Re, te, Rg, tg, pts, sR, sT)
+    assert np.array_equal(got_p, want_p, equal_nan=True) and np.isnan(got_p[0])
+    assert np.array_equal(got_s, want_s, equal_nan=True) and np.isnan(got_s[0])
+
+
+def test_filtered_max_is_exact_within_the_bound():
+    """Approximations off by up to eps (the exact max not at the approximate argmax), ties, rows that are
+    not safe or not finite: the exact max of every row."""
+    rng = np.random.default_rng(6)
+    R, N = 50, 300
+    exact = rng.uniform(0, 1, size=(R, N)).round(3)  # ties
+    eps = np.full(R, 1e-3)
+    approx = exact + rng.uniform(-1, 1, size=(R, N)) * eps[:, None]
+    approx[:10, 7] = exact[:10].max(axis=1) + eps[:10]  # a wrong approximate argmax
+    approx[10] = np.nan
+    safe = np.ones(R, bool)
+    safe[11] = False
+    exact[11, 5] = np.nan
+    seen = []
+
+    def exact_at(r, p):
+        seen.append(len(r))
+        return exact[r, p]
+
+    got = filtered_max(R, N, lambda rows: approx[rows], exact_at, eps, safe, budget=N * 7)
+    assert np.array_equal(got, exact.max(axis=1), equal_nan=True) and np.isnan(got[11])
+    assert sum(seen) < R * N / 4

@@ -50,8 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(scene_gt_coco_modal.json)")
     parser.add_argument("--workers", type=workers_arg, default=None, metavar="N|auto",
                         help="processes for the error computation, split by image. Default auto: one per "
-                             "available core when the run has at least 1000 work units (1 per estimate-GT "
-                             "pair and error, 10 per pair for VSD), else this process alone")
+                             "available core when the error work is estimated at >= 1 s on one core (a cost "
+                             "model: model points x symmetries per pair for MSSD/MSPD/ADD, image area per "
+                             "VSD pair), else this process alone")
     parser.add_argument("--align", type=Path,
                         help="align.json of `nerfpose align`: estimates are poses of a canonical (reconstructed) "
                              "model; each is mapped to the CAD frame (cam_from_cad = cam_from_canon @ "

@@ -547,10 +547,18 @@ def split_pairs_by_image(pair_gt: np.ndarray, data: EvalData, n_chunks: int) -> 
     return [np.sort(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
-#: ``auto_workers``: the run is split over the cores from this many work units on (one per (pair,
-#: error) computed, ten per VSD pair: a VSD pair costs about ten MSSD/MSPD pairs). Below it, starting
-#: the processes costs about what the split saves.
-AUTO_MIN_WORK = 1000
+#: ``auto_workers``' cost model, single-core seconds: per (pair, model point, symmetry) of each
+#: point-wise error (ADD-S: per point and pair, a nearest-neighbour query), per VSD pair at 640x480
+#: (scaled by the image area). Orders of magnitude of this evaluator's kernels (the measured phases:
+#: benchmarks/eval_speed.py, RESULTS.md).
+POINT_SECONDS = {"mssd": 3e-9, "mspd": 1e-8, "add": 3e-9, "ad": 3e-9, "adi": 3e-7}
+VSD_PAIR_SECONDS = 1e-2
+#: Symmetries beyond which MSSD/MSPD prune the min over symmetries: about this many are evaluated.
+PRUNED_SYMMETRIES = 16
+#: The run is split over the cores from this many estimated seconds of error work on: starting the
+#: processes (fork, pool, results back) costs a fraction of a second, and the split must save several
+#: times that.
+AUTO_MIN_SECONDS = 1.0
 
 
 def available_cores() -> int:
@@ -561,15 +569,30 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def auto_workers(needed: dict[str, np.ndarray]) -> int:
-    """The default number of error processes: :func:`available_cores` when the work units
-    (:data:`AUTO_MIN_WORK`) of ``needed`` (error -> (P,) bool) reach AUTO_MIN_WORK and processes
-    can be forked, else 1."""
+def work_seconds(needed: dict[str, np.ndarray], pair_row: np.ndarray, res: Results, data: EvalData) -> float:
+    """Estimated single-core seconds of the error work of ``needed`` (error -> (P,) bool over the
+    pairs), by the cost model :data:`POINT_SECONDS` / :data:`VSD_PAIR_SECONDS` (loads the models)."""
+    total = 0.0
+    objs = res.obj_id[pair_row]
+    for name, mask in needed.items():
+        if name == "vsd":
+            total += VSD_PAIR_SECONDS * int(np.count_nonzero(mask)) * data.width * data.height / (640 * 480)
+        elif name in POINT_SECONDS:
+            o, n = np.unique(objs[mask], return_counts=True)
+            for obj, count in zip(o.tolist(), n.tolist()):
+                m = data.model(int(obj))
+                sym = len(m.sym_R) if name in ("mssd", "mspd") else 1
+                total += POINT_SECONDS[name] * count * len(m.pts) * min(sym, PRUNED_SYMMETRIES)
+    return total
+
+
+def auto_workers(seconds: float) -> int:
+    """The default number of error processes: :func:`available_cores` when the estimated error work
+    (:func:`work_seconds`) reaches :data:`AUTO_MIN_SECONDS` and processes can be forked, else 1."""
     import multiprocessing as mp
 
-    work = sum((10 if n == "vsd" else 1) * int(np.count_nonzero(m)) for n, m in needed.items())
     cores = available_cores()
-    if cores < 2 or work < AUTO_MIN_WORK or "fork" not in mp.get_all_start_methods():
+    if cores < 2 or seconds < AUTO_MIN_SECONDS or "fork" not in mp.get_all_start_methods():
         return 1
     return cores
 
@@ -578,7 +601,9 @@ def _all_errors(needed: dict[str, np.ndarray], pair_row, pair_gt, res: Results, 
                 workers: int | None, timing: dict, progress) -> dict[str, np.ndarray]:
     """:func:`image_chunk_errors` over all pairs, in this process or split by image over ``workers``."""
     if workers is None:
-        workers = auto_workers(needed)
+        est = work_seconds(needed, pair_row, res, data)
+        timing["work_estimate_s"] = est
+        workers = auto_workers(est)
     timing["workers"] = int(workers)
     if workers <= 1 or len(pair_row) < 2:
         return image_chunk_errors(needed, pair_row, pair_gt, res, data, timing, progress)

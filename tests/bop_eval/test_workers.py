@@ -53,15 +53,23 @@ def test_chunks_of_images_give_the_same_errors_to_the_bit(pairs):
     assert timing["workers"] == 2 and len(timing["vsd_s_per_pair"]) > 0
 
 
-def test_auto_rule(monkeypatch):
+def test_auto_rule(monkeypatch, pairs):
+    res, data, pr, pg, _ = pairs
     monkeypatch.setattr(ev, "available_cores", lambda: 2)
-    small = {"mssd": np.ones(400, bool), "mspd": np.ones(400, bool)}
-    assert ev.auto_workers(small) == 1
-    assert ev.auto_workers({**small, "mspd": np.ones(600, bool)}) == 2  # 1000 units
-    assert ev.auto_workers({"vsd": np.ones(100, bool)}) == 2  # 10 units per VSD pair
-    assert ev.auto_workers({"vsd": np.r_[np.ones(99, bool), np.zeros(50, bool)]}) == 1
+    assert ev.auto_workers(ev.AUTO_MIN_SECONDS * 0.99) == 1
+    assert ev.auto_workers(ev.AUTO_MIN_SECONDS) == 2
+    # The cost model: linear in pairs, points and symmetries (pruned beyond PRUNED_SYMMETRIES); VSD by area.
+    one = np.zeros(len(pr), bool)
+    one[0] = True
+    m = data.model(int(res.obj_id[pr[0]]))
+    w = ev.work_seconds({"mspd": one}, pr, res, data)
+    assert w == pytest.approx(ev.POINT_SECONDS["mspd"] * len(m.pts) * min(len(m.sym_R), ev.PRUNED_SYMMETRIES))
+    assert ev.work_seconds({"mspd": one, "mssd": one}, pr, res, data) > w
+    assert ev.work_seconds({"vsd": one}, pr, res, data) == pytest.approx(
+        ev.VSD_PAIR_SECONDS * data.width * data.height / (640 * 480))
+    assert ev.work_seconds({"rete": np.ones(len(pr), bool)}, pr, res, data) == 0.0
     monkeypatch.setattr(ev, "available_cores", lambda: 1)
-    assert ev.auto_workers({"vsd": np.ones(1000, bool)}) == 1
+    assert ev.auto_workers(100.0) == 1
 
 
 def test_workers_option(synth, synth_results, tmp_path, capsys):

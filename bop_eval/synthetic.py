@@ -108,6 +108,17 @@ def _diameter(v: np.ndarray) -> float:
     return float(pdist(v).max())
 
 
+def image_targets(scene_id: int, im_id: int, insts: list[GtInstance], infos: list[GtInfo],
+                  min_visib: float = 0.1) -> list[Target]:
+    """The ``test_targets_bop19.json`` entries of one image: per object (in id order), the number of its GT
+    instances with ``visib_fract >= min_visib``; objects with none are no target."""
+    counts: dict[int, int] = {}
+    for g, gi in zip(insts, infos):
+        if gi.visib_fract >= min_visib:
+            counts[g.obj_id] = counts.get(g.obj_id, 0) + 1
+    return [Target(scene_id=scene_id, im_id=im_id, obj_id=oid, inst_count=counts[oid]) for oid in sorted(counts)]
+
+
 def make_synthetic_bop(root: str | Path, name: str = "synthbop", width: int = 96, height: int = 72,
                        n_scenes: int = 2, n_images: int = 3, n_instances: int = 4, seed: int = 0,
                        depth_hole: bool = True, objects: str = "small") -> Path:
@@ -193,12 +204,7 @@ def make_synthetic_bop(root: str | Path, name: str = "synthbop", width: int = 96
             gts[im] = insts
             gtis[im] = infos_im
             cams[im] = SceneCamera(K=K, depth_scale=0.1)
-            counts: dict[int, int] = {}
-            for g, gi in zip(insts, infos_im):
-                if gi.visib_fract >= 0.1:
-                    counts[g.obj_id] = counts.get(g.obj_id, 0) + 1
-            for oid in sorted(counts):
-                targets.append(Target(scene_id=s, im_id=im, obj_id=oid, inst_count=counts[oid]))
+            targets += image_targets(s, im, insts, infos_im)
         save_scene_gt(sdir / "scene_gt.json", gts)
         save_scene_gt_info(sdir / "scene_gt_info.json", gtis)
         save_scene_camera(sdir / "scene_camera.json", cams)

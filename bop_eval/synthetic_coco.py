@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nerfpose.bop_eval.synthetic import image_targets
 from nerfpose.datasets.bop_io import (
     DatasetCamera,
     GtInfo,
@@ -122,12 +123,7 @@ def make_synthetic_coco_bop(root: str | Path, name: str = "synthcoco", width: in
             cams[im] = SceneCamera(K=K, depth_scale=1.0)
             if im == n_images - 1:
                 continue  # not a target image
-            counts: dict[int, int] = {}
-            for g, gi in zip(insts, infos_im):
-                if gi.visib_fract >= 0.1:
-                    counts[g.obj_id] = counts.get(g.obj_id, 0) + 1
-            for oid in sorted(counts):
-                targets.append(Target(scene_id=s, im_id=im, obj_id=oid, inst_count=counts[oid]))
+            targets += image_targets(s, im, insts, infos_im)
         save_scene_gt(sdir / "scene_gt.json", gts)
         save_scene_gt_info(sdir / "scene_gt_info.json", gtis)
         save_scene_camera(sdir / "scene_camera.json", cams)

@@ -49,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bop22 bbox GT: amodal (full mask, the default, as the toolkit) or modal "
                              "(scene_gt_coco_modal.json)")
     parser.add_argument("--workers", type=workers_arg, default=None, metavar="N|auto",
-                        help="processes for the error computation, split by image. Default auto: one per "
+                        help="processes for the error computation, split by image (not with --ray). Default "
+                             "auto: one per "
                              "available core when the error work is estimated at >= 1 s on one core (a cost "
                              "model: model points x symmetries per pair for MSSD/MSPD/ADD, image area per "
                              "VSD pair), else this process alone")
@@ -139,6 +140,9 @@ def errors_and_tasks(args: argparse.Namespace) -> tuple[tuple[str, ...], tuple[s
         names = BOP24_ERRORS
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be >= 1", field="workers")
+    if getattr(args, "ray", None) is not None and args.workers is not None:
+        raise InputError("--workers and --ray: with --ray the error computation runs as Ray tasks (the cluster's "
+                         "workers), not in local processes", field="workers", hint="leave --workers out")
     return names, tasks
 
 

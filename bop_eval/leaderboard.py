@@ -155,7 +155,7 @@ def evaluate_many(
     split: str | None = None,
     split_type: str | None = None,
     targets: str | Path | None = None,
-    workers: int = 1,
+    workers: int | None = 1,
     align: str | Path | None = None,
     on_evaluate: Callable[[Path], None] | None = None,
     stream: str | None = None,

@@ -6,7 +6,8 @@ one new CSV evaluates only that one. The method of a row is the file name before
 HTML page has sortable tables (AR per error and per object, time per image) and recall-versus-
 threshold plots as embedded PNGs; open it offline. All files are read and checked before anything is
 evaluated; a file that is refused (bad name, syntax, content, dataset) is left out, listed with the
-checker's message (stderr, leaderboard.md, leaderboard.html), and the others are scored; the exit status
+checker's message (stderr, leaderboard.md, leaderboard.html), and the others are scored (COCO files
+too: a bad COCO JSON is refused and listed the same way); the exit status
 is then 2. With no file left, nothing is written. With --ray the error computation runs as Ray tasks by
 (result file, chunk of images), all files at once (:mod:`nerfpose.bop_eval.ray_eval`); the scores and
 the cache are the same.
@@ -35,7 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="bop19", choices=["bop19", "bop24", "all"],
                         help="bop19 (AR), bop24 (mAP over mssd/mspd) or all")
     parser.add_argument("--align", type=Path, help="align.json (`nerfpose align`) applied to every estimate")
-    parser.add_argument("--workers", type=int, default=1, help="processes for the error computation (default 1)")
+    from nerfpose.bop_eval.cli import workers_arg
+
+    parser.add_argument("--workers", type=workers_arg, default=None, metavar="N|auto",
+                        help="processes for the error computation of each file, split by image (not with --ray); "
+                             "default auto, the rule of `nerfpose eval --workers`")
     parser.add_argument("--no-cache", action="store_true", help="evaluate everything again (the cache is rewritten)")
     parser.add_argument("--title", default="nerfpose leaderboard", help="page title")
     parser.add_argument("--bbox-type", default="amodal", choices=["amodal", "modal"], help="BOP22 bbox GT type")
@@ -58,12 +63,14 @@ def run(args: argparse.Namespace) -> int:
     from nerfpose.bop_eval import leaderboard_coco as lbc
     from nerfpose.bop_eval.coco_cli import is_coco_file
 
+    given = list(args.results)
     coco_files = [p for p in args.results if is_coco_file(p)]
     args.results = [p for p in args.results if not is_coco_file(p)]
+    refused: list = []
     coco_entries = lbc.evaluate_coco_many(
         coco_files, args.datasets_root, None if args.no_cache else cache, dataset=args.dataset, split=args.split,
         split_type=args.split_type, targets=args.targets, bbox_type=args.bbox_type,
-        stream=args.stream) if coco_files else []
+        stream=args.stream, refused=refused) if coco_files else []
     coco_groups = lbc.coco_groups(coco_entries)
     bar = tqdm(total=len(args.results), desc="evaluating", unit="file", leave=False)
     evaluated = []
@@ -73,7 +80,6 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(p.name[:40], refresh=False)
         bar.update(1)
 
-    refused: list = []
 
     def evaluate_all(errors_fn=None, threads: int = 1):
         kw = dict(dataset=args.dataset, split=args.split, split_type=args.split_type, targets=args.targets,
@@ -96,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
                 entries = evaluate_all(RayErrors(ray), threads=len(args.results))
     finally:
         bar.close()
-    order = {p: i for i, p in enumerate(args.results)}
+    order = {p: i for i, p in enumerate(given)}
     refused.sort(key=lambda r: order.get(r[0], len(order)))
     for p, msg in refused:
         print(f"nerfpose leaderboard: refused {p}: {msg}", file=sys.stderr)

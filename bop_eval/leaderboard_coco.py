@@ -37,8 +37,11 @@ class CocoEntry:
 def evaluate_coco_many(paths: Sequence[str | Path], datasets_root: str | Path, cache_dir: str | Path | None, *,
                        dataset: str | None = None, split: str | None = None, split_type: str | None = None,
                        targets: str | Path | None = None, bbox_type: str = "amodal",
-                       stream: str | None = None) -> list[CocoEntry]:
-    """Score COCO result files (cached); a bad file raises InputError naming it before anything is written."""
+                       stream: str | None = None, refused: list[tuple[Path, str]] | None = None
+                       ) -> list[CocoEntry]:
+    """Score COCO result files (cached); a bad file raises InputError naming it before anything is written,
+    or, with a ``refused`` list, is appended there as (path, the checker's message) and left out while
+    the others are scored (as :func:`nerfpose.bop_eval.leaderboard.evaluate_many`)."""
     from nerfpose import __version__
     from nerfpose.atomic import write_json
     from nerfpose.bop_eval.coco import load_coco_gt
@@ -49,20 +52,30 @@ def evaluate_coco_many(paths: Sequence[str | Path], datasets_root: str | Path, c
     gt_cache: dict = {}
     fp: dict = {}
     todo = []
+
+    def refuse(p: Path, e: InputError) -> None:
+        if refused is None:
+            raise e
+        refused.append((p, str(e)))
+
     for p in map(Path, paths):
-        if not p.is_file():
-            raise InputError("result file not found", file=p)
-        ds, sp, st = dataset, split, split_type
-        if ds is None or sp is None:
-            try:
-                _, d0, s0, st0 = parse_result_name(result_name(p))
-            except InputError as e:
-                raise InputError(e.message, file=p, field=e.field, hint=e.hint) from None
-            ds, sp, st = ds or d0, sp or s0, st if st is not None else st0
-        gkey = (ds, sp, st, str(targets), bbox_type, stream)
-        if gkey not in fp:
-            gt_cache[gkey] = load_coco_gt(datasets_root, ds, sp, st, targets, bbox_type, stream)
-            fp[gkey] = hashlib.sha256(json.dumps(gt_cache[gkey].scenes, sort_keys=True).encode()).hexdigest()
+        try:
+            if not p.is_file():
+                raise InputError("result file not found", file=p)
+            ds, sp, st = dataset, split, split_type
+            if ds is None or sp is None:
+                try:
+                    _, d0, s0, st0 = parse_result_name(result_name(p))
+                except InputError as e:
+                    raise InputError(e.message, file=p, field=e.field, hint=e.hint) from None
+                ds, sp, st = ds or d0, sp or s0, st if st is not None else st0
+            gkey = (ds, sp, st, str(targets), bbox_type, stream)
+            if gkey not in fp:
+                gt_cache[gkey] = load_coco_gt(datasets_root, ds, sp, st, targets, bbox_type, stream)
+                fp[gkey] = hashlib.sha256(json.dumps(gt_cache[gkey].scenes, sort_keys=True).encode()).hexdigest()
+        except InputError as e:
+            refuse(p, e)
+            continue
         h = hashlib.sha256()
         for part in (p.read_bytes(), fp[gkey].encode(), json.dumps([ds, sp, st, bbox_type, __version__]).encode()):
             h.update(hashlib.sha256(part).digest())
@@ -79,7 +92,11 @@ def evaluate_coco_many(paths: Sequence[str | Path], datasets_root: str | Path, c
                 out = None
         cached = out is not None
         if out is None:
-            out = evaluate_file(p, Path(datasets_root), ds, sp, st, targets, bbox_type, stream, gt_cache)
+            try:
+                out = evaluate_file(p, Path(datasets_root), ds, sp, st, targets, bbox_type, stream, gt_cache)
+            except InputError as e:
+                refuse(p, e)
+                continue
             if cpath is not None:
                 write_json(cpath, {"key": key, "result_file": str(p), "out": out})
         out["result_file"] = str(p)

@@ -39,3 +39,34 @@ def test_leaderboard_bop22_tables(tmp_path, capsys):
     assert segm[0].split(",")[5] == "good" and repr(ap) in segm[1]
     assert main(args) == 0
     assert "0 evaluated, 2 from the cache" in capsys.readouterr().out
+
+
+def test_bad_coco_file_is_refused_and_listed(tmp_path, capsys):
+    """A bad COCO file is left out and listed (stderr, leaderboard.md), as a bad CSV; the others are scored;
+    exit 2."""
+    pytest.importorskip("pycocotools")
+    from nerfpose.cli import main
+
+    d = make_synthetic_coco_bop(tmp_path / "ds", name="synthcoco", width=160, height=120, n_images=2,
+                                n_instances=3, seed=6)
+    good = tmp_path / "good_synthcoco-test.json"
+    good.write_text(json.dumps(make_coco_results(d, "gt", seed=1)))
+    bad_entry = make_coco_results(d, "gt", seed=1)
+    del bad_entry[1]["score"]
+    bad = tmp_path / "bad_synthcoco-test.json"
+    bad.write_text(json.dumps(bad_entry))
+    broken = tmp_path / "broken_synthcoco-test.json"
+    broken.write_text("[{")
+    noname = tmp_path / "noname.json"
+    noname.write_text("[]")
+    out = tmp_path / "lb"
+    assert main(["leaderboard", str(bad), str(good), str(broken), str(noname), "--datasets-root",
+                 str(tmp_path / "ds"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    for f in (bad, broken, noname):
+        assert f"refused {f}" in err
+    assert err.index(str(bad)) < err.index(str(broken)) < err.index(str(noname))  # in the order given
+    md = (out / "leaderboard.md").read_text()
+    assert "## Refused files" in md and "bad_synthcoco-test.json" in md and "score" in md
+    assert "good" in (out / "leaderboard_bop22.csv").read_text()
+    assert "bad" not in (out / "leaderboard_bop22.csv").read_text()

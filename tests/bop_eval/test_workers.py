@@ -89,3 +89,31 @@ def test_workers_option(synth, synth_results, tmp_path, capsys):
     assert main(["eval", str(p), "--datasets-root", str(root), "--workers", "0"]) == 2
     assert main(["eval", str(p), "--datasets-root", str(root), "--workers", "two"]) == 2
     assert "--workers" in capsys.readouterr().err
+
+
+def test_ray_with_workers_is_refused(synth, synth_results, tmp_path, capsys):
+    """--ray runs the errors as Ray tasks: an explicit --workers with it is refused (exit 2, nothing written),
+    in eval and leaderboard, before any Ray connection."""
+    root, _ = synth
+    p = tmp_path / "m_synthbop-test.csv"
+    save_results_csv(p, synth_results)
+    for verb in ("eval", "leaderboard"):
+        out = tmp_path / f"out_{verb}"
+        assert main([verb, str(p), "--datasets-root", str(root), "--ray", "--workers", "2", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "--workers and --ray" in err and "leave --workers out" in err
+        assert not out.exists()
+
+
+def test_leaderboard_workers_default_auto(synth, synth_results, tmp_path):
+    root, _ = synth
+    p = tmp_path / "m_synthbop-test.csv"
+    save_results_csv(p, synth_results)
+    outs = []
+    for w in ([], ["--workers", "2"]):
+        out = tmp_path / f"lb{len(outs)}"
+        assert main(["leaderboard", str(p), "--datasets-root", str(root), "--errors", "mssd,mspd", *w,
+                     "--out", str(out), "--no-cache"]) == 0
+        outs.append(json.loads(next((out / "cache").glob("*.json")).read_text())["out"])
+    assert outs[0]["timing"]["workers"] == 1 and outs[1]["timing"]["workers"] == 2  # a small run: one process
+    assert outs[0]["bop19"] == outs[1]["bop19"]

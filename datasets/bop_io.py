@@ -78,11 +78,23 @@ def _as_dict(obj: Any, path: Path, what: str) -> dict:
     return obj
 
 
+_JSON_NUMBERS = frozenset((int, float))
+
+
 def _floats(value: Any, n: int | None, path: Path, fld: str, finite: bool = True) -> np.ndarray:
     """A list of numbers -> float64 array (checks count, type and finiteness)."""
     if not isinstance(value, (list, tuple)) or (n is not None and len(value) != n):
         want = f"a list of {n} numbers" if n is not None else "a list of numbers"
         raise InputError(f"expected {want}, got {_short(value)}", file=path, field=fld)
+    if _JSON_NUMBERS.issuperset(map(type, value)):  # plain JSON numbers: convert at once
+        try:
+            out = np.array(value, dtype=np.float64)
+        except OverflowError:
+            pass
+        else:
+            if finite and not math.isfinite(sum(value)) and not np.all(np.isfinite(out)):
+                raise InputError("contains NaN or infinity", file=path, field=fld)
+            return out
     out = np.empty(len(value))
     for i, v in enumerate(value):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -100,6 +112,8 @@ def _number(value: Any, path: Path, fld: str) -> float:
 
 
 def _integer(value: Any, path: Path, fld: str) -> int:
+    if type(value) is int and -_INT64_MAX <= value <= _INT64_MAX:
+        return value
     if isinstance(value, bool) or not isinstance(value, int):
         if isinstance(value, float) and value.is_integer() and abs(value) <= _INT64_MAX:
             return int(value)

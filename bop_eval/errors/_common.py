@@ -36,7 +36,7 @@ U64 = 2.0 ** -53
 
 
 def filtered_max(n_rows: int, n_pts: int, approx_block, exact_at, eps: np.ndarray, safe: np.ndarray,
-                 budget: int = 262_144) -> np.ndarray:
+                 budget: int = 262_144, constant: np.ndarray | None = None) -> np.ndarray:
     """``out[r] = max_p exact(r, p)`` over every point ``p``, exactly, computing ``exact`` at few points.
 
     ``approx_block(rows)`` -> (C, N) values that differ from the exact ones by at most ``eps[r]`` at
@@ -48,11 +48,13 @@ def filtered_max(n_rows: int, n_pts: int, approx_block, exact_at, eps: np.ndarra
     exact(p*) - eps >= exact(q) - eps >= approx(q) - 2 eps``. So every point with ``approx >=
     max approx - 2 eps`` (nearly always one point) is evaluated exactly, and their max is the exact
     max over all points, to the bit. Rows that are not ``safe``, or whose approximation is not finite,
-    are evaluated exactly at every point (NaN where numpy's max gives NaN).
+    are evaluated exactly at every point (NaN where numpy's max gives NaN). ``constant`` safe rows are
+    known to have the same exact value at every point (e.g. an estimate equal to its GT to the bit):
+    they are evaluated at the first point only.
 
     Args:
         n_rows, n_pts: R rows, N points. eps: (R,) float64 >= 0. safe: (R,) bool.
-        budget: approximate values per block.
+        budget: approximate values per block. constant: (R,) bool or None.
 
     Returns:
         (R,) float64.
@@ -68,6 +70,10 @@ def filtered_max(n_rows: int, n_pts: int, approx_block, exact_at, eps: np.ndarra
             out[rs] = v.reshape(len(rs), n_pts).max(axis=1)
 
     dense(np.flatnonzero(~safe))
+    if constant is not None and n_pts:
+        const = np.flatnonzero(safe & constant)
+        out[const] = exact_at(const, np.zeros(len(const), np.int64))
+        safe = safe & ~constant
     rows = np.flatnonzero(safe)
     step = max(1, budget // max(1, n_pts))
     for a in range(0, len(rows), step):

@@ -196,7 +196,10 @@ def _filtered_sq(Me: np.ndarray, ce: np.ndarray, Mg: np.ndarray, cg: np.ndarray,
         ue += ve
         return ue
 
-    return filtered_max(R, N, approx_block, exact_at, eps, safe)
+    # Six (C, N) arrays per block: a smaller block than MSSD's one array, to stay in cache.
+    # Both sides equal to the bit (an estimate equal to its GT's symmetric pose): du = dv = 0 at every point.
+    same = (Ae[k_of] == Ag).reshape(R, -1).all(axis=1)
+    return filtered_max(R, N, approx_block, exact_at, eps, safe, budget=65_536, constant=same)
 
 
 def _project_pairs(M, c, x, y, z):

@@ -132,4 +132,5 @@ def _filtered_sq(A: np.ndarray, b: np.ndarray, pts: np.ndarray, safe: np.ndarray
             acc = d if acc is None else (acc + d)
         return acc
 
-    return filtered_max(R, len(pts), approx_block, exact_at, eps, safe)
+    # A = 0 (an estimate equal to its GT's symmetric pose to the bit): every point gives d_i = b_i exactly.
+    return filtered_max(R, len(pts), approx_block, exact_at, eps, safe, constant=~A.reshape(R, -1).any(axis=1))

@@ -140,3 +140,24 @@ def test_json_errors_are_typed(tmp_path):
     assert e.value.line == 2
     with pytest.raises(InputError, match="not found"):
         io.load_scene_camera(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize("t, ok", [
+    ("[0, 0.5, 1e308]", True),  # finite, though their sum overflows
+    ("[1, 2, 3]", True),
+    ("[0, true, 1]", "element 1 is not a number"),
+    ('[0, "1", 1]', "element 1 is not a number"),
+    ("[0, NaN, 1]", "NaN or infinity"),
+    ("[1e308, -Infinity, 1]", "NaN or infinity"),
+    ("[0, 1]", "a list of 3 numbers"),
+])
+def test_gt_numbers_are_checked(tmp_path, t, ok):
+    """The fast conversion of plain JSON numbers keeps every check of the element-wise one."""
+    p = tmp_path / "scene_gt.json"
+    p.write_text('{"1": [{"obj_id": 1, "cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1], "cam_t_m2c": %s}]}' % t)
+    if ok is True:
+        assert np.array_equal(io.load_scene_gt(p)[1][0].t, np.array(json.loads(t), np.float64))
+    else:
+        with pytest.raises(InputError, match=ok) as e:
+            io.load_scene_gt(p)
+        assert e.value.field == "1/0/cam_t_m2c"

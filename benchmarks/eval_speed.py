@@ -11,6 +11,11 @@ Cases:
           pairs), VSD + MSSD + MSPD, BOP19. The dataset is named ``tudl`` so that the toolkit runs it
           unchanged (tudl: objects 1-3, scenes 1-3, 640x480).
 
+Bytecode: Python's default (compiled modules cached in ``__pycache__``; a warm-up run of nerfpose, the
+toolkit's sources compiled before its run), as an installed package runs. ``--no-pyc-row`` adds a
+row of this tree run with PYTHONDONTWRITEBYTECODE=1 (every module compiled at each start, as in a sandbox
+that sets it).
+
 The phases come from inside the child: ``import`` = process start to the CLI imported; ``load`` = result
 CSV + dataset files; ``vsd/mssd/mspd`` = that error's seconds summed over the worker processes;
 ``errors`` = wall time of the whole error step; ``scoring`` = evaluate()'s time outside the error step
@@ -18,7 +23,7 @@ CSV + dataset files; ``vsd/mssd/mspd`` = that error's seconds summed over the wo
 other jobs: read the medians and the ratios of runs interleaved in one invocation.
 
 Usage: python benchmarks/eval_speed.py [--repeats 3] [--cases lmo,caseb] [--baseline REV]
-           [--toolkit DIR --toolkit-python PYTHON] [--toolkit-repeats 1] [--no-record]
+           [--toolkit DIR --toolkit-python PYTHON] [--toolkit-repeats 1] [--no-pyc-row] [--no-record]
 """
 
 from __future__ import annotations
@@ -98,14 +103,29 @@ def baseline_shim(rev: str, tmp: Path) -> Path:
     return pkg.parent
 
 
-def run_nerfpose(args: list[str], out: Path, shim: Path | None) -> dict:
+#: The children's environment (set in main): bytecode cached.
+ENV: dict[str, str] = dict(os.environ)
+
+
+def bytecode_env(cache: bool) -> dict[str, str]:
+    """os.environ with Python's default bytecode caching (``__pycache__`` beside the sources), or none."""
+    env = dict(os.environ)
+    env.pop("PYTHONPYCACHEPREFIX", None)
+    if cache:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    else:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
+
+
+def run_nerfpose(args: list[str], out: Path, shim: Path | None, env: dict[str, str] | None = None) -> dict:
     """One `nerfpose eval` in a fresh process -> wall, phases, CPU seconds of the process tree."""
     if out.exists():
         shutil.rmtree(out)
     c0 = os.times()
     t0 = time.time()
     p = subprocess.run([sys.executable, "-c", CHILD, repr(t0), str(shim or ""), str(out), *args],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, env=ENV if env is None else env)
     wall = time.time() - t0
     c1 = os.times()
     line = [ln for ln in p.stderr.splitlines() if ln.startswith("PHASES ")]
@@ -149,7 +169,7 @@ def run_toolkit(toolkit: Path, python: str, scripts: Path, datasets_root: Path, 
     ev = tmp / "tk_eval"
     if ev.exists():
         shutil.rmtree(ev)
-    env = dict(os.environ, BOP_PATH=str(datasets_root), BOP_RESULTS_PATH=str(csv.parent), BOP_EVAL_PATH=str(ev),
+    env = dict(ENV, BOP_PATH=str(datasets_root), BOP_RESULTS_PATH=str(csv.parent), BOP_EVAL_PATH=str(ev),
                BOP_NUM_WORKERS="1", PYTHONPATH=str(toolkit), EGL_PLATFORM="surfaceless",
                PATH=str(Path(python).parent) + os.pathsep + os.environ.get("PATH", ""))
     c0 = os.times()
@@ -179,6 +199,8 @@ def main() -> None:
     ap.add_argument("--toolkit", type=Path, help="a checkout of thodan/bop_toolkit to run side by side")
     ap.add_argument("--toolkit-python", default="python", help="a Python with the toolkit's dependencies")
     ap.add_argument("--toolkit-repeats", type=int, default=1)
+    ap.add_argument("--no-pyc-row", action="store_true",
+                    help="also run this tree with PYTHONDONTWRITEBYTECODE=1 (no bytecode cache)")
     ap.add_argument("--no-record", action="store_true", help="print only (no benchmarks/RESULTS.md section)")
     a = ap.parse_args()
     load = os.getloadavg()
@@ -187,6 +209,9 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        ENV.clear()
+        ENV.update(bytecode_env(True))
+        no_pyc = bytecode_env(False)
         cases = []
         if "lmo" in a.cases:
             lmo = SHARED / "bop_results" / "lmo" / LMO_CSV
@@ -203,15 +228,25 @@ def main() -> None:
         shim = baseline_shim(a.baseline, tmp) if a.baseline else None
 
         table = ["| case | run | wall s (median) | runs | CPU s | workers | import | load | VSD | MSSD | MSPD | "
-                 "errors (wall) | scoring | rest | toolkit wall / this wall |", "|" + "---|" * 15]
+                 "errors (wall) | scoring | rest | toolkit wall / this wall | toolkit CPU / this CPU |", "|" + "---|" * 16]
         for label, n_est, csv, root, extra, errs in cases:
             args = [str(csv), "--datasets-root", str(root), *extra]
             runs: dict[str, list[dict]] = {"this tree": [], f"baseline {a.baseline}": [], "toolkit": []}
+            if a.no_pyc_row:
+                runs["this tree, no bytecode cache"] = []
             tk_scripts = toolkit_scripts(a.toolkit, errs, tmp) if a.toolkit else None
+            if tk_scripts is not None:
+                subprocess.run([a.toolkit_python, "-m", "compileall", "-q", str(a.toolkit / "bop_toolkit_lib"),
+                                str(tk_scripts)], env=ENV, capture_output=True)
+            run_nerfpose(args, tmp / "out_new", None)  # warm-up: the bytecode cache filled
+            if shim:
+                run_nerfpose(args, tmp / "out_base", shim)
             for i in range(a.repeats):
                 runs["this tree"].append(run_nerfpose(args, tmp / "out_new", None))
                 if shim:
                     runs[f"baseline {a.baseline}"].append(run_nerfpose(args, tmp / "out_base", shim))
+                if a.no_pyc_row:
+                    runs["this tree, no bytecode cache"].append(run_nerfpose(args, tmp / "out_nopyc", None, no_pyc))
                 if a.toolkit and i < a.toolkit_repeats:
                     runs["toolkit"].append(run_toolkit(a.toolkit, a.toolkit_python, tk_scripts, root, csv, tmp))
                 print(json.dumps({"case": label, "repeat": i, **{k: (round(v[-1]["wall"], 3) if v and len(v) > i else None)
@@ -222,10 +257,11 @@ def main() -> None:
                     continue
                 if name == "toolkit":
                     ratio = med(rows, "wall") / med(new, "wall")
+                    cpu_ratio = med(rows, "cpu") / med(new, "cpu")
                     calc = " / ".join(f"{x:.1f}" for x in rows[0]["calc"])
                     table.append(f"| {label} | official toolkit (num_workers 1; error calc {calc} s) | "
                                  f"{med(rows, 'wall'):.1f} | {len(rows)} | {med(rows, 'cpu'):.1f} | 1 | | | | | | | | | "
-                                 f"**{ratio:.1f}** |")
+                                 f"**{ratio:.1f}** | {cpu_ratio:.1f} |")
                     same = rows[0]["scores"] == new[0]["scores"]
                     print(f"{label}: toolkit scores {rows[0]['scores']}; this tree {new[0]['scores']}; "
                           f"identical: {same}")
@@ -233,7 +269,7 @@ def main() -> None:
                 cells = [f"{med(rows, 'wall'):.3f}", str(len(rows)), f"{med(rows, 'cpu'):.2f}", str(rows[0]["workers"])]
                 cells += ["" if (k in ("vsd", "mssd", "mspd") and k not in errs) else f"{med(rows, k):.3f}"
                           for k in ("import", "load", "vsd", "mssd", "mspd", "errors", "scoring", "rest")]
-                table.append(f"| {label} ({n_est} estimates) | {name} | " + " | ".join(cells) + " | |")
+                table.append(f"| {label} ({n_est} estimates) | {name} | " + " | ".join(cells) + " | | |")
             if shim:
                 r = med(runs[f"baseline {a.baseline}"], "wall") / med(new, "wall")
                 print(f"{label}: baseline {a.baseline} / this tree wall = {r:.2f}")
@@ -241,7 +277,9 @@ def main() -> None:
                     print(f"{label}: SCORES DIFFER from the baseline")
         load = os.getloadavg()
         note = (f"\nLoad average at the end {load[0]:.1f} (2 cores shared with other developers' jobs). Toolkit idle "
-                "figure for case B (BOP_TOOLKIT_TIMING.md, 2026-12-24): 66 s wall; 54-61 s (2026-12-13).\n")
+                "figure for case B (BOP_TOOLKIT_TIMING.md, 2026-12-24): 66 s wall; 54-61 s (2026-12-13). Bytecode "
+                "cached (Python's default; a warm-up run first) for every run unless the row says otherwise. The "
+                "toolkit's wall / CPU ratio shows the load: compare CPU seconds too.\n")
         body = "\n".join(table) + "\n" + note
         print(body)
         if not a.no_record:

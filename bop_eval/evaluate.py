@@ -589,12 +589,12 @@ def work_seconds(needed: dict[str, np.ndarray], pair_row: np.ndarray, res: Resul
 def auto_workers(seconds: float) -> int:
     """The default number of error processes: :func:`available_cores` when the estimated error work
     (:func:`work_seconds`) reaches :data:`AUTO_MIN_SECONDS` and processes can be forked, else 1."""
+    cores = available_cores()
+    if cores < 2 or seconds < AUTO_MIN_SECONDS:
+        return 1  # (multiprocessing not even imported)
     import multiprocessing as mp
 
-    cores = available_cores()
-    if cores < 2 or seconds < AUTO_MIN_SECONDS or "fork" not in mp.get_all_start_methods():
-        return 1
-    return cores
+    return cores if "fork" in mp.get_all_start_methods() else 1
 
 
 def _all_errors(needed: dict[str, np.ndarray], pair_row, pair_gt, res: Results, data: EvalData,

@@ -755,11 +755,24 @@ def parse_results_csv(text: str, path: str = "<string>") -> Results:
         if len(parts) != 7:
             raise InputError(f"expected 7 comma-separated fields ({CSV_HEADER}), got {len(parts)}",
                              file=path, line=ln)
-        rows_i.append((_parse_int(parts[0], path, ln, "scene_id"), _parse_int(parts[1], path, ln, "im_id"),
-                       _parse_int(parts[2], path, ln, "obj_id")))
-        rows_f.append((_parse_float(parts[3], path, ln, "score"), _parse_float(parts[6], path, ln, "time")))
-        rows_R.append(_parse_vec(parts[4], 9, path, ln, "R"))
-        rows_t.append(_parse_vec(parts[5], 3, path, ln, "t"))
+        try:  # a well-formed line at once; any problem: the field-by-field parse below names it
+            ids = (int(parts[0]), int(parts[1]), int(parts[2]))
+            sf = (float(parts[3]), float(parts[6]))
+            R = list(map(float, parts[4].split()))
+            t = list(map(float, parts[5].split()))
+            ok = len(R) == 9 and len(t) == 3 and max(map(abs, ids)) <= _INT64_MAX
+        except ValueError:
+            ok = False
+        if not ok:
+            ids = (_parse_int(parts[0], path, ln, "scene_id"), _parse_int(parts[1], path, ln, "im_id"),
+                   _parse_int(parts[2], path, ln, "obj_id"))
+            sf = (_parse_float(parts[3], path, ln, "score"), _parse_float(parts[6], path, ln, "time"))
+            R = _parse_vec(parts[4], 9, path, ln, "R")
+            t = _parse_vec(parts[5], 3, path, ln, "t")
+        rows_i.append(ids)
+        rows_f.append(sf)
+        rows_R.append(R)
+        rows_t.append(t)
         line_nos.append(ln)
     if not rows_i:
         res = Results.empty()

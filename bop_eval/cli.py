@@ -49,9 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bop22 bbox GT: amodal (full mask, the default, as the toolkit) or modal "
                              "(scene_gt_coco_modal.json)")
     parser.add_argument("--workers", type=workers_arg, default=None, metavar="N|auto",
-                        help="processes for the error computation, split by image. Default auto: one per "
-                             "available core when the run has at least 1000 work units (1 per estimate-GT "
-                             "pair and error, 10 per pair for VSD), else this process alone")
+                        help="processes for the error computation, split by image (not with --ray). Default "
+                             "auto: one per "
+                             "available core when the error work is estimated at >= 1 s on one core (a cost "
+                             "model: model points x symmetries per pair for MSSD/MSPD/ADD, image area per "
+                             "VSD pair), else this process alone")
     parser.add_argument("--align", type=Path,
                         help="align.json of `nerfpose align`: estimates are poses of a canonical (reconstructed) "
                              "model; each is mapped to the CAD frame (cam_from_cad = cam_from_canon @ "
@@ -138,6 +140,9 @@ def errors_and_tasks(args: argparse.Namespace) -> tuple[tuple[str, ...], tuple[s
         names = BOP24_ERRORS
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be >= 1", field="workers")
+    if getattr(args, "ray", None) is not None and args.workers is not None:
+        raise InputError("--workers and --ray: with --ray the error computation runs as Ray tasks (the cluster's "
+                         "workers), not in local processes", field="workers", hint="leave --workers out")
     return names, tasks
 
 

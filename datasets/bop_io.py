@@ -78,11 +78,23 @@ def _as_dict(obj: Any, path: Path, what: str) -> dict:
     return obj
 
 
+_JSON_NUMBERS = frozenset((int, float))
+
+
 def _floats(value: Any, n: int | None, path: Path, fld: str, finite: bool = True) -> np.ndarray:
     """A list of numbers -> float64 array (checks count, type and finiteness)."""
     if not isinstance(value, (list, tuple)) or (n is not None and len(value) != n):
         want = f"a list of {n} numbers" if n is not None else "a list of numbers"
         raise InputError(f"expected {want}, got {_short(value)}", file=path, field=fld)
+    if _JSON_NUMBERS.issuperset(map(type, value)):  # plain JSON numbers: convert at once
+        try:
+            out = np.array(value, dtype=np.float64)
+        except OverflowError:
+            pass
+        else:
+            if finite and not math.isfinite(sum(value)) and not np.all(np.isfinite(out)):
+                raise InputError("contains NaN or infinity", file=path, field=fld)
+            return out
     out = np.empty(len(value))
     for i, v in enumerate(value):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -100,6 +112,8 @@ def _number(value: Any, path: Path, fld: str) -> float:
 
 
 def _integer(value: Any, path: Path, fld: str) -> int:
+    if type(value) is int and -_INT64_MAX <= value <= _INT64_MAX:
+        return value
     if isinstance(value, bool) or not isinstance(value, int):
         if isinstance(value, float) and value.is_integer() and abs(value) <= _INT64_MAX:
             return int(value)
@@ -741,11 +755,24 @@ def parse_results_csv(text: str, path: str = "<string>") -> Results:
         if len(parts) != 7:
             raise InputError(f"expected 7 comma-separated fields ({CSV_HEADER}), got {len(parts)}",
                              file=path, line=ln)
-        rows_i.append((_parse_int(parts[0], path, ln, "scene_id"), _parse_int(parts[1], path, ln, "im_id"),
-                       _parse_int(parts[2], path, ln, "obj_id")))
-        rows_f.append((_parse_float(parts[3], path, ln, "score"), _parse_float(parts[6], path, ln, "time")))
-        rows_R.append(_parse_vec(parts[4], 9, path, ln, "R"))
-        rows_t.append(_parse_vec(parts[5], 3, path, ln, "t"))
+        try:  # a well-formed line at once; any problem: the field-by-field parse below names it
+            ids = (int(parts[0]), int(parts[1]), int(parts[2]))
+            sf = (float(parts[3]), float(parts[6]))
+            R = list(map(float, parts[4].split()))
+            t = list(map(float, parts[5].split()))
+            ok = len(R) == 9 and len(t) == 3 and max(map(abs, ids)) <= _INT64_MAX
+        except ValueError:
+            ok = False
+        if not ok:
+            ids = (_parse_int(parts[0], path, ln, "scene_id"), _parse_int(parts[1], path, ln, "im_id"),
+                   _parse_int(parts[2], path, ln, "obj_id"))
+            sf = (_parse_float(parts[3], path, ln, "score"), _parse_float(parts[6], path, ln, "time"))
+            R = _parse_vec(parts[4], 9, path, ln, "R")
+            t = _parse_vec(parts[5], 3, path, ln, "t")
+        rows_i.append(ids)
+        rows_f.append(sf)
+        rows_R.append(R)
+        rows_t.append(t)
         line_nos.append(ln)
     if not rows_i:
         res = Results.empty()

@@ -11,8 +11,9 @@ rendered model with the network's outputs in the output crop (coordinates as in
   ``r = pi(K (R X_u + t)) - u`` (px), weighted by the mask probability, Cauchy scale ``sigma_px``.
 - Silhouette / contour agreement: the contour of the model rendered at the pose (its pixels, at
   ``upscale`` x the output resolution, and their object points from the render) should lie on the
-  contour of the predicted mask: ``r = D(pi(K (R X_c + t))) / upscale`` (px), ``D`` the signed distance
-  to the predicted mask's 0.5 level set (negative inside), Cauchy scale ``sigma_contour_px``. The
+  contour of the predicted mask: ``r = (D(pi(K (R X_c + t))) + 0.5) / upscale`` (px), ``D`` the signed
+  distance to the predicted mask's 0.5 level set (negative inside; the contour pixels are inner boundary
+  pixels, which sit at D = -0.5 when the outlines agree), Cauchy scale ``sigma_contour_px``. The
   predicted mask is the *visible* one and the render the whole object, so rendered contour points
   outside the predicted mask (occluded parts) are down-weighted by the robust loss; points inside it
   (the silhouette too small there) are not occlusion and keep the full weight up to ``2 sigma``.
@@ -60,7 +61,7 @@ class RefineConfig:
     contour_weight: float = 1.0
     nocs_weight: float = 1.0
     sigma_px: float = 1.0
-    sigma_contour_px: float = 0.5
+    sigma_contour_px: float = 1.0
     mask_threshold: float = 0.5
     max_points: int = 1000
     max_contour: int = 500
@@ -256,7 +257,9 @@ class _Problem:
         if cfg.contour_weight > 0 and len(Xc):
             P = Xc @ R.T + t
             uvs, Js, z = _proj_jac(self.Ks, P, c)
-            d = _bilinear(self.D, uvs) / self.s
+            # the contour pixels are the silhouette's inner boundary pixels: their centres lie half a fine
+            # pixel inside the outline, where the predicted mask's own inner boundary pixels have D = -0.5
+            d = (_bilinear(self.D, uvs) + 0.5) / self.s
             gd = _bilinear(self.gD, uvs)  # d D / d u_s
             # outside the predicted mask (d > 0: maybe occluded) at sigma; inside at 2 sigma
             sig = np.where(d > 0, cfg.sigma_contour_px, 2 * cfg.sigma_contour_px)

@@ -90,3 +90,20 @@ def test_contour_renderer_matches_a_full_fine_render(scene):
     P = X @ T[:3, :3].T + T[:3, 3]
     proj = P @ upscaled_K(K, s).T
     assert np.abs(proj[:, :2] / proj[:, 2:] - uv).max() < 0.01  # each point is its pixel's hit
+
+
+@pytest.mark.parametrize("start", [0.97, 1.0, 1.03])
+def test_contour_term_has_no_depth_bias(scene, start):
+    """The silhouette alone holds the true depth and brings a pose 3 % nearer or farther to within 0.8 %
+    (the rendered contour pixels lie half a fine pixel inside the outline, as the predicted mask's inner
+    boundary pixels do; comparing them with the outline itself put this object
+    2.5-3 % off in depth)."""
+    mesh, mapping, r, cr = scene
+    n = 32
+    K = np.array([[60.0, 0, 15.5], [0, 60.0, 15.5], [0, 0, 1]])
+    T = look_at(np.array([200.0, -250.0, 200.0]), np.zeros(3))
+    big = r.render(upscaled_K(K, 4), T, 4 * n, 4 * n, roi=None).mask.astype(np.float32)
+    mp = big.reshape(n, 4, n, 4).mean((1, 3))
+    res = refine_pose(T[:3, :3], T[:3, 3] * start, mp, np.zeros((n, n, 3)), K, mapping, cr,
+                      RefineConfig(nocs_weight=0.0, iterations=10))
+    assert abs(res.t[2] / T[2, 3] - 1) < 0.008, res.t[2] / T[2, 3]

@@ -340,6 +340,29 @@ class AugmentConfig:
     saturation: float = 0.3
     channel_gain: float = 0.1
     noise_std: float = 6.0
+    real_background_frac: float = 0.5
+    """Of the replaced backgrounds and occluder textures, the fraction taken from the capture's own
+    images (the board and table); the rest are procedural colour fields and blocks."""
+    shading: float = 0.0
+    """Light jitter: the crop times ``1 + shading * f``, ``f`` a smooth random field in [-1, 1] (3 x 3
+    control points, bilinear): light from another side, soft shadows. 0 = off."""
+    p_highlight: float = 0.0
+    """Probability of a specular highlight on the object: a Gaussian spot (sigma 1.5-6 px, up to +160
+    grey levels) centred on a random object pixel."""
+    gamma: float = 0.0
+    """Tone jitter: ``255 (x / 255) ** exp(u)``, ``u`` uniform in [-gamma, gamma]. 0 = off."""
+    p_blur: float = 0.0
+    """Probability of a Gaussian blur (sigma uniform in [0.3, ``blur_sigma``] px of the network crop):
+    defocus and motion in another camera."""
+    blur_sigma: float = 1.5
+
+
+#: ``nerfpose train --augment``: ``capture`` (the defaults above) or ``scene``: also light, tone,
+#: highlight and blur jitter and fewer of the capture's own backgrounds, for test images in other scenes.
+AUGMENT_PRESETS = {
+    "capture": {},
+    "scene": {"real_background_frac": 0.25, "shading": 0.5, "p_highlight": 0.3, "gamma": 0.35, "p_blur": 0.3},
+}
 
 
 def _random_backgrounds(n: int, size: int, g: torch.Generator, bank_rgb: torch.Tensor | None,
@@ -388,7 +411,7 @@ def _occlude(rgb: torch.Tensor, mask: torch.Tensor, valid: torch.Tensor, spec: C
     vis0 = mask.sum((1, 2, 3))
     vis1 = (mask * (1 - inside)).sum((1, 2, 3))
     inside = inside * (vis1 >= aug.occlude_min_visib * vis0).float().view(B, 1, 1, 1)
-    tex = _random_backgrounds(B, C, g, bg_rgb)
+    tex = _random_backgrounds(B, C, g, bg_rgb, aug.real_background_frac)
     shade = 0.6 + 0.6 * torch.rand((B, 1, 1, 1), generator=g)
     rgb.mul_(1 - inside).add_((tex * shade).clamp(0, 255) * inside)
     mask.mul_(1 - inside)
@@ -437,7 +460,7 @@ def make_batch(bank: SampleBank, idx: torch.Tensor, spec: CropSpec, aug: Augment
     if aug is not None:
         if aug.p_background > 0:
             rep = (torch.rand((B, 1, 1, 1), generator=g) < aug.p_background).float()
-            bg = _random_backgrounds(B, C, g, bank.backgrounds)
+            bg = _random_backgrounds(B, C, g, bank.backgrounds, aug.real_background_frac)
             rgb = rgb * (1 - rep * (1 - mask)) + bg * rep * (1 - mask)
         if aug.p_occlude > 0:
             valid = valid * mask
@@ -472,6 +495,46 @@ def make_batch(bank: SampleBank, idx: torch.Tensor, spec: CropSpec, aug: Augment
         x = gray + (x - gray) * sat
         mean = x.mean((1, 2, 3), keepdim=True)
         x = (x - mean) * ct + mean
+        x = _light_jitter(x, m, aug, g)
         x = x * br * gain + torch.randn(x.shape, generator=g) * aug.noise_std
         x = x.clamp(0, 255)
     return {"rgb": x, "mask": m, "nocs": o, "valid": v * m}
+
+
+def _light_jitter(x: torch.Tensor, m: torch.Tensor, aug: AugmentConfig, g: torch.Generator) -> torch.Tensor:
+    """Shading field, highlights, tone and blur (``AugmentConfig``) of network crops x (B, 3, S, S) float
+    in [0, 255], the object's mask m (B, 1, n, n) at the output resolution. Returns the new crops."""
+    F = torch.nn.functional
+    B, _, S, _ = x.shape
+    if aug.shading > 0:
+        f = F.interpolate(torch.rand((B, 1, 3, 3), generator=g) * 2 - 1, size=(S, S), mode="bilinear",
+                          align_corners=True)
+        x = x * (1 + aug.shading * torch.rand((B, 1, 1, 1), generator=g) * f).clamp(min=0.1)
+    if aug.p_highlight > 0:
+        on = torch.rand(B, generator=g) < aug.p_highlight
+        mm = F.interpolate(m, size=(S, S), mode="nearest")[:, 0] > 0.5  # (B, S, S)
+        w = torch.rand((B, S, S), generator=g) * mm
+        flat = w.flatten(1).argmax(1)
+        cy, cx = (flat // S).float(), (flat % S).float()
+        sig = 1.5 + 4.5 * torch.rand(B, generator=g)
+        amp = 160 * torch.rand(B, generator=g) * (on & mm.flatten(1).any(1)).float()
+        ax = torch.arange(S, dtype=torch.float32)
+        d2 = (ax.view(1, 1, S) - cx.view(B, 1, 1)) ** 2 + (ax.view(1, S, 1) - cy.view(B, 1, 1)) ** 2
+        x = x + (amp.view(B, 1, 1) * torch.exp(-0.5 * d2 / sig.view(B, 1, 1) ** 2)).unsqueeze(1)
+    if aug.gamma > 0:
+        e = torch.exp((torch.rand((B, 1, 1, 1), generator=g) * 2 - 1) * aug.gamma)
+        x = 255.0 * (x.clamp(0, 255) / 255.0) ** e
+    if aug.p_blur > 0:
+        on = torch.rand(B, generator=g) < aug.p_blur
+        sig = 0.3 + (aug.blur_sigma - 0.3) * torch.rand(B, generator=g)
+        r = max(1, int(math.ceil(2.5 * aug.blur_sigma)))
+        t = torch.arange(-r, r + 1, dtype=torch.float32)
+        k = torch.exp(-0.5 * (t.view(1, -1) / sig.view(B, 1)) ** 2)
+        k = k / k.sum(1, keepdim=True)
+        k = torch.where(on.view(B, 1), k, (t == 0).float().view(1, -1))  # (B, 2r + 1), identity when off
+        kk = k.repeat_interleave(3, 0)  # (3B, 2r + 1): one kernel per channel
+        y = F.pad(x.reshape(1, 3 * B, S, S), (r, r, r, r), mode="replicate")
+        y = F.conv2d(y, kk.view(3 * B, 1, 1, -1), groups=3 * B)
+        y = F.conv2d(y, kk.view(3 * B, 1, -1, 1), groups=3 * B)
+        x = y.view(B, 3, S, S)
+    return x

@@ -81,6 +81,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--decoder-channels", default=_DECODER, metavar="C1,C2,C3,C4",
                         help="channels of the four decoder stages")
     parser.add_argument("--compile", action="store_true", help="torch.compile the network (long runs only)")
+    parser.add_argument("--augment", choices=("capture", "scene"), default="capture",
+                        help="augmentation preset (regress.data.AUGMENT_PRESETS): capture (the defaults) or scene "
+                             "(also light, tone, highlight and blur jitter, fewer of the capture's own backgrounds: "
+                             "for test images in other scenes)")
     parser.add_argument("--loss-weights", default="1,1,1,0.1,0.5", help="w1,w2,l1,l2,l3 of the loss")
     parser.add_argument("--pretrained", default=None, help="local torchvision resnet34 ImageNet weights file")
     parser.add_argument("--checkpoint-every", type=float, default=120.0, metavar="S")
@@ -89,6 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args):
     from nerfpose.errors import InputError
+    from nerfpose.regress.data import AUGMENT_PRESETS, AugmentConfig
     from nerfpose.regress.functional import LossWeights
     from nerfpose.regress.train import TrainConfig
 
@@ -110,7 +115,8 @@ def config_from_args(args):
         novel_views=not args.no_novel_views, novel_frac=args.novel_frac, device=args.device, threads=args.threads,
         amp=args.amp, channels_last=not args.no_channels_last, pretrained=args.pretrained,
         weights=LossWeights(*w), checkpoint_every_s=args.checkpoint_every, resume=args.resume,
-        keep_resume=not args.drop_resume, seed=args.seed)
+        keep_resume=not args.drop_resume, seed=args.seed,
+        augment=AugmentConfig(**AUGMENT_PRESETS[args.augment]))
 
 
 def run(args) -> int:

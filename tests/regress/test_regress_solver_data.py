@@ -171,3 +171,33 @@ def test_occluders_keep_enough_of_the_object(bank):
     frac = b["mask"].sum((1, 2, 3)) / b0["mask"].sum((1, 2, 3))
     assert torch.all(frac >= 0.45) and float(frac.mean()) < 0.99
     assert float((b["valid"] * (1 - b["mask"])).abs().sum()) == 0
+
+
+def test_scene_augmentation_changes_pixels_not_targets(bank):
+    """Light, highlight, tone and blur jitter (AUGMENT_PRESETS["scene"] less its background mix) move the
+    crop's pixels only: same targets as the capture preset under the same seed; the capture preset
+    draws nothing extra (its batches are the ones the first version made)."""
+    from dataclasses import replace
+
+    from nerfpose.regress.data import AUGMENT_PRESETS, _light_jitter
+
+    idx = torch.arange(len(bank))
+    light = replace(AugmentConfig(**AUGMENT_PRESETS["scene"]), real_background_frac=0.5,
+                    p_highlight=1.0, p_blur=1.0)
+    b0 = make_batch(bank, idx, SPEC, AugmentConfig(), torch.Generator().manual_seed(3))
+    b1 = make_batch(bank, idx, SPEC, light, torch.Generator().manual_seed(3))
+    for k in ("mask", "nocs", "valid"):
+        assert torch.equal(b0[k], b1[k])
+    assert float((b0["rgb"] - b1["rgb"]).abs().mean()) > 5 and 0 <= float(b1["rgb"].min()) <= float(b1["rgb"].max()) <= 255
+    g = torch.Generator().manual_seed(5)
+    x = torch.rand((4, 3, 64, 64)) * 255
+    state = g.get_state()
+    assert torch.equal(_light_jitter(x, b0["mask"][:4], AugmentConfig(), g), x) and torch.equal(g.get_state(), state)
+    # blur alone: a flat crop stays flat, an impulse spreads and keeps its sum
+    blur = AugmentConfig(p_blur=1.0, blur_sigma=1.5)
+    flat = torch.full((2, 3, 64, 64), 100.0)
+    assert torch.allclose(_light_jitter(flat, b0["mask"][:2], blur, g), flat, atol=1e-3)
+    imp = torch.zeros((2, 3, 64, 64))
+    imp[:, :, 32, 32] = 255.0
+    y = _light_jitter(imp, b0["mask"][:2], blur, g)
+    assert float(y[:, :, 32, 32].max()) < 255 and torch.allclose(y.sum((2, 3)), imp.sum((2, 3)), rtol=1e-4)

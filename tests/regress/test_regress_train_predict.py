@@ -131,6 +131,12 @@ def test_cli_defaults_match_the_config():
     add_arguments(args)
     a = args.parse_args(["root"])
     assert a.lr == cfg.lr and a.batch_size == cfg.batch_size and a.nocs_loss == cfg.nocs_norm
+    from nerfpose.regress.data import AUGMENT_PRESETS, AugmentConfig
+    from nerfpose.regress.train_cli import config_from_args
+
+    assert a.augment == "capture" and config_from_args(a).augment == cfg.augment == AugmentConfig()
+    sc = config_from_args(args.parse_args(["root", "--augment", "scene"])).augment
+    assert sc == AugmentConfig(**AUGMENT_PRESETS["scene"]) and sc.shading > 0 and sc.p_blur > 0
 
 
 def test_predict_coco_detections_are_graded_on_bop22(tiny_dataset, trained, tmp_path):
@@ -200,6 +206,17 @@ def test_refine_needs_a_model(tiny_dataset, trained, tmp_path, capsys):
     assert not (out / f"ref_{root.name}-test.csv").exists()
     assert main([*base, "--checkpoint", str(bare), "--solver", "pnp", "--no-refine"]) == 0
     assert main([*base, "--checkpoint", str(trained), "--refine-model", str(root / "models" / "obj_000001.ply")]) == 0
+
+
+def test_predict_checkpoint_of_another_crop_size_exits_2(tiny_dataset, trained, tmp_path, capsys):
+    """predict --crop-size that the checkpoint was not trained for: exit 2 naming both sizes, no CSV."""
+    root = tiny_dataset["root"]
+    out = tmp_path / "pred"
+    assert main(["predict", str(root), "--checkpoint", str(trained), "--out", str(out), "--method", "crop",
+                 "--crop-size", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "crop size 32" in err and "crop size 64" in err and "regressor_obj_000001.pt" in err
+    assert not (out / f"crop_{root.name}-test.csv").exists()
 
 
 def test_predict_without_detections_exits_2(tiny_dataset, trained, tmp_path, capsys):

@@ -18,8 +18,8 @@ Also: the centre ablation (initial object centre 20 mm off) and the frame-rule c
 
 The lego subset alone: ``--objects --no-ablation --no-frame-check --lego``.
 
-Concave objects (``--concave``: ``cup`` and ``bowl`` captured from 45-65 deg elevation, seed 0 the tuning
-capture, seeds 1 and 2 held out; ``--split`` adds the same measures to any object): the chamfer split into
+Concave objects (``--concave``: ``cup`` and ``bowl`` captured from 45-65 deg elevation, seeds 0 and 1 the
+tuning captures, seeds 3 and 4 held out; ``--split`` adds the same measures to any object): the chamfer split into
 the part the masks decide (outline) and the part inside every silhouette, the volume wrongly filled as a
 share of the cavity's (inside the convex hull, and above the opening), the same for the masks' visual
 hull, and the exported NOCS maps' error on the pixels that see inside the silhouette
@@ -575,7 +575,7 @@ def run_lego(work: Path, iters: int = LEGO_ITERS, cfg_over: dict | None = None) 
 #: The concave objects of the synth generator (their cavities are inside every silhouette).
 CONCAVE = ("cup", "bowl")
 #: Seeds of the concave set that settings were chosen on; the others are held out.
-CONCAVE_TUNING_SEEDS = (0,)
+CONCAVE_TUNING_SEEDS = (0, 1)  # seed 1 was looked at while choosing the carving settings
 CONCAVE_HEADER = ("| object | seed | set | chamfer % | outline % | inside % | filled % (cavity / above) | "
                   "visual hull filled % | cavity ml | NOCS inside median / p90 mm | NOCS inside empty % | fit s |\n"
                   "|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -638,7 +638,8 @@ def evaluate_only(items: list, record_name: str | None) -> int:
         cap, out = Path(cap), Path(out)
         info = json.loads((cap / "gt" / "synth_info.json").read_text())
         r = evaluate_concave(cap, out, [i for i in range(125) if i % 5])
-        r.update(object=info["object"], seed=info["seed"], fit_s=float("nan"))
+        rend = info.get("config", info).get("renderer", "basic")
+        r.update(object=info["object"] + ("" if rend == "basic" else f" ({rend})"), seed=info["seed"], fit_s=float("nan"))
         row = fmt_concave(r)[:-len(" nan |")] + f" {label} |"
         print(row, flush=True)
         lines.append(row)
@@ -676,7 +677,7 @@ def main(argv=None) -> int:
     ap.add_argument("--split", action="store_true", help="the concave measures for every object (always for "
                     f"{', '.join(CONCAVE)})")
     ap.add_argument("--concave", action="store_true", help=f"the concave set: {', '.join(CONCAVE)} at 45-65 deg, "
-                    "seeds 0 (tuning) 1 2 (held out), no ablation or frame check (unless objects/seeds are given)")
+                    "seeds 0 1 (tuning) 3 4 (held out), no ablation or frame check (unless objects/seeds are given)")
     ap.add_argument("--evaluate", nargs=3, action="append", default=[], metavar=("CAPTURE", "OUT", "LABEL"),
                     help="only the concave measures of a reconstruction already made: OUT written by `nerfpose "
                          "reconstruct` from CAPTURE's training scene (every 5th of its 125 frames held out, as "
@@ -688,7 +689,7 @@ def main(argv=None) -> int:
         if "--objects" not in (argv or sys.argv):
             args.objects = list(CONCAVE)
         if "--seeds" not in (argv or sys.argv):
-            args.seeds = [0, 1, 2]
+            args.seeds = [0, 1, 3, 4]
         args.elevation = args.elevation or "45,65"
         args.no_ablation = args.no_frame_check = True
     elevation = None if args.elevation is None else tuple(float(x) for x in args.elevation.split(","))

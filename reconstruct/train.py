@@ -29,8 +29,12 @@ ray (samples behind transmittance ``t_cut`` are skipped, the occupancy grid drop
 so a lid could only be eroded voxel layer by layer. With ``hull_od`` the hull is seeded as a fog
 (optical depth per first-grid voxel: rays through an opening reach the cavity's walls and floor from
 the first step) and from ``carve_at`` the colour loss's full gradient reaches the density: the views
-that see through the opening disagree about a lid's colour and agree about the floor's. The masks
-still carve the outline (their loss is unchanged) and the hull still bounds the box. Coarse-to-fine: at each stage the box is
+that see through the opening disagree about a lid's colour and agree about the floor's. With
+``photo_carve`` the seed is not the masks' hull but its photo-consistent part (:mod:`nerfpose.reconstruct.carve`:
+the voxels that the views see and disagree about are peeled before the fit, the masks' outline never),
+so the fit starts without the lid whose colours would otherwise settle before the walls' (design:
+reconstruct/design.md). The masks still carve the outline (their loss is unchanged) and the hull still
+bounds the box. Coarse-to-fine: at each stage the box is
 re-fitted to the occupied voxels and the grid resampled. Resuming from a checkpoint (field, P0,
 optimiser moments, RNG state, iteration) gives the same final weights as an uninterrupted run.
 """
@@ -118,6 +122,14 @@ class ReconstructConfig:
     hull_od: float | None = None
     """Initial optical depth per first-grid voxel inside the visual hull (None: 3.05, opaque; e.g. 0.3:
     a fog that rays through an opening see through, for ``carve_at``)."""
+    photo_carve: bool = False
+    """Carve the visual hull by photo-consistency before the fit (:func:`nerfpose.reconstruct.carve.photo_carve`):
+    the field is seeded with the space the views agree is surface, not the masks' hull (a cavity, the
+    space above an opening); the masks' outline is never carved."""
+    carve_views: int = 40
+    """Views (evenly spaced) that ``photo_carve`` compares (its time grows with them)."""
+    carve_ratio: float = 2.5
+    """``photo_carve``'s threshold: this many times the colour spread of the mask-decided surface."""
     w_centre: float = 1.0
     appearance: str = "lambert"
     """``lambert``: the colour grid is linear albedo, shaded per frame (ambient + directional light from
@@ -278,6 +290,13 @@ class Reconstructor:
         lo, hi = self._hull_box(hull, hlo, hhi, extra_vox=2)
         hull, hlo, hhi = visual_hull(scene.mask, K, T, lo, hi, cfg.hull_res, tol)
         lo, hi = self._hull_box(hull, hlo, hhi, extra_vox=2)
+        self.carve_stats = None
+        if cfg.photo_carve:
+            from nerfpose.reconstruct.carve import photo_carve
+
+            sel = np.unique(np.linspace(0, N - 1, min(N, cfg.carve_views)).round().astype(int))
+            hull, self.carve_stats = photo_carve(hull, hlo, hhi, scene.rgb[sel], scene.mask[sel], K[sel], T[sel],
+                                                 ratio=cfg.carve_ratio)
         if cfg.board_clip_mm is not None:
             # Never observed: the hull's cone under the object, below the board plane.
             hi[2] = min(hi[2], cfg.board_clip_mm)

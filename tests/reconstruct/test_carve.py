@@ -1,5 +1,6 @@
 """OBJ-NeRF carves what the masks cannot: a small open cup seen from 45-65 deg elevation, whose cavity
-lies inside every silhouette (the visual hull fills it), is opened by the photometric fit; the exported
+lies inside every silhouette (the visual hull fills it), is opened by the photo hull that seeds the fit
+and stays open through the photometric fit; the exported
 mesh, its mask renderer and the NOCS maps follow the carved geometry."""
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from nerfpose.reconstruct.scene import load_scene  # noqa: E402
 from nerfpose.reconstruct.train import ReconstructConfig, Reconstructor  # noqa: E402
 
 #: A tiny fit: two grids (3.4 and 1.7 mm voxels on the 66 mm cup), no surface stage.
-CARVE_TINY = dict(iters=200, surface_at=None, carve_at=0.0, hull_od=0.3, grid=(24, 48), stage_at=(0.0, 0.4), occ_every=16, rays=2048,
+CARVE_TINY = dict(iters=200, surface_at=None, photo_carve=True, carve_at=0.0, hull_od=0.3, grid=(24, 48), stage_at=(0.0, 0.4), occ_every=16, rays=2048,
                   hull_res=40)
 
 
@@ -48,12 +49,14 @@ def cup(tmp_path_factory):
     torch.set_num_threads(1)
     d = tmp_path_factory.mktemp("cup") / "train" / "000001"
     mesh, board_from_obj, K, cams = make_scene(d, "cup", n_views=24, width=160, height=120, elev=(45.0, 65.0))
-    rec = Reconstructor(load_scene(d), ReconstructConfig(**CARVE_TINY))
     # the cup's axis from 4 mm below the rim (model z -20, the opening) to 4 mm above the floor (z 16)
     axis = np.stack([np.zeros(13), np.zeros(13), np.linspace(-16.0, 12.0, 13)], -1)
-    hull_alpha = _alpha(rec, axis, board_from_obj)
+    hull_alpha = _alpha(Reconstructor(load_scene(d), ReconstructConfig(**{**CARVE_TINY, "photo_carve": False})),
+                        axis, board_from_obj)  # the seed from the masks alone
+    rec = Reconstructor(load_scene(d), ReconstructConfig(**CARVE_TINY))
+    seed_alpha = _alpha(rec, axis, board_from_obj)  # the photo hull's seed
     rec.fit()
-    return {"rec": rec, "d": d, "axis": axis, "hull_alpha": hull_alpha, "board_from_obj": board_from_obj,
+    return {"rec": rec, "d": d, "axis": axis, "hull_alpha": hull_alpha, "seed_alpha": seed_alpha, "board_from_obj": board_from_obj,
             "mesh": mesh, "K": K, "cams": cams}
 
 
@@ -61,6 +64,7 @@ def test_fit_opens_the_cavity_the_visual_hull_fills(cup):
     rec, bfo = cup["rec"], cup["board_from_obj"]
     # the masks alone: the whole axis lies in the visual hull (the initial density is the hull's)
     assert cup["hull_alpha"].min() > 0.9 * (1 - np.exp(-rec.cfg.hull_od))
+    assert np.median(cup["seed_alpha"]) < 0.05, cup["seed_alpha"]  # the photo hull is open before the fit
     a = _alpha(rec, cup["axis"], bfo)
     assert a.max() < 0.2, a  # carved: the inside is empty
     ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)

@@ -45,7 +45,7 @@ def test_bad_coco_file_is_refused_and_listed(tmp_path, capsys):
     """A bad COCO file is left out and listed (stderr, leaderboard.md), as a bad CSV; the others are scored;
     exit 2."""
     pytest.importorskip("pycocotools")
-    from nerfpose.cli import main
+    from nerfpose.app.cli import main
 
     d = make_synthetic_coco_bop(tmp_path / "ds", name="synthcoco", width=160, height=120, n_images=2,
                                 n_instances=3, seed=6)

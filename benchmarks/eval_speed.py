@@ -43,7 +43,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("NERFPOSE_SHARED_DATA", REPO.parent / "shared" / "data"))
 LMO_CSV = "cnos-fastsammegapose_lmo-test_16ab01bd-f020-4194-9750-d42fc7f875d2.csv"
-SUBPACKAGES = ("capture", "labeling", "reconstruct", "regress", "bop_eval", "datasets")
+SUBPACKAGES = ("capture", "labeling", "reconstruct", "regress", "bop_eval", "datasets", "synth")
 
 # Runs `nerfpose eval` in this fresh process and prints its phases as one JSON line on stderr.
 CHILD = r"""
@@ -262,7 +262,9 @@ def main() -> None:
                     table.append(f"| {label} | official toolkit (num_workers 1; error calc {calc} s) | "
                                  f"{med(rows, 'wall'):.1f} | {len(rows)} | {med(rows, 'cpu'):.1f} | 1 | | | | | | | | | "
                                  f"**{ratio:.1f}** | {cpu_ratio:.1f} |")
-                    same = rows[0]["scores"] == new[0]["scores"]
+                    # The toolkit's script also writes bop19_average_recall (the mean of what it computed).
+                    keys = set(new[0]["scores"]) | {k for k in rows[0]["scores"] if k != "bop19_average_recall"}
+                    same = all(rows[0]["scores"].get(k) == new[0]["scores"].get(k) for k in keys)
                     print(f"{label}: toolkit scores {rows[0]['scores']}; this tree {new[0]['scores']}; "
                           f"identical: {same}")
                     continue

@@ -25,7 +25,7 @@ from nerfpose.bop_eval.errors.mspd import mspd as mspd_error
 from nerfpose.bop_eval.errors.mssd import mssd as mssd_error
 from nerfpose.bop_eval.errors.rete import rete as rete_error
 from nerfpose.bop_eval.errors.vsd import BOP19_VSD_TAUS
-from nerfpose.bop_eval.matching import bop19_gt_valid, greedy_match, gt_matches
+from nerfpose.bop_eval.matching import bop19_gt_valid, greedy_match, gt_matches, unique_ints
 from nerfpose.bop_eval.results_check import average_time_per_image, check_results, raise_first
 from nerfpose.bop_eval.scoring import detection_ap, mean_ap, recall_scores
 from nerfpose.datasets.bop_io import Results, load_depth
@@ -173,7 +173,7 @@ def compute_errors(name: str, pair_row: np.ndarray, pair_gt: np.ndarray, res: Re
         out[:] = rete_error(res.R[pair_row], res.t[pair_row], data.gt_R[pair_gt], data.gt_t[pair_gt])
         return out
     objs = res.obj_id[pair_row]
-    for o in np.unique(objs):
+    for o in unique_ints(objs):
         sel = np.flatnonzero(objs == o)
         m = data.model(int(o))
         args = (res.R[pair_row[sel]], res.t[pair_row[sel]], data.gt_R[pair_gt[sel]], data.gt_t[pair_gt[sel]])
@@ -212,11 +212,11 @@ def _vsd_errors(pair_row, pair_gt, res: Results, data: EvalData, timing: dict | 
     out = np.ones((len(pair_row), len(BOP19_VSD_TAUS)))
     if len(pair_row) == 0:
         return out
-    models = {int(o): data.model(int(o)) for o in np.unique(res.obj_id[pair_row])}
+    models = {int(o): data.model(int(o)) for o in unique_ints(res.obj_id[pair_row])}
     ren = VsdRenderer(models, data.width, data.height, data.info.vsd_delta, BOP19_VSD_TAUS, n_threads=threads)
     img = data.gt_image[pair_gt]
     durations = []
-    for k in np.unique(img):
+    for k in unique_ints(img):
         sel = np.flatnonzero(img == k)
         K = data.im_K[k]
         path = data.depth_path(int(k))
@@ -329,7 +329,7 @@ def evaluate(
     if "bop24" in tasks and not names24:
         raise InputError("BOP24 needs mssd and/or mspd in --errors", field="errors")
 
-    rows_all = np.union1d(sel19, sel24)
+    rows_all = unique_ints(np.concatenate([sel19, sel24]))
     pair_row, pair_gt = _pairs(rows_all, results, row_img, data)
     in19 = np.isin(pair_row, sel19)
     in24 = np.isin(pair_row, sel24)
@@ -543,7 +543,7 @@ def split_pairs_by_image(pair_gt: np.ndarray, data: EvalData, n_chunks: int) -> 
     n_chunks = max(1, min(int(n_chunks), len(uimg)))
     # Cut at image boundaries nearest to equal shares of the pairs.
     cuts = np.searchsorted(starts, np.linspace(0, len(order), n_chunks + 1)[1:-1], side="left")
-    bounds = np.unique(np.r_[0, starts[np.clip(cuts, 0, len(starts) - 1)], len(order)])
+    bounds = unique_ints(np.r_[0, starts[np.clip(cuts, 0, len(starts) - 1)], len(order)])
     return [np.sort(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
@@ -632,7 +632,7 @@ def _errors_in_pool(needed, pair_row, pair_gt, res, data: EvalData, workers: int
         from nerfpose.render import open3d_raycasting
 
         open3d_raycasting()  # load the library once, before forking (no thread pool is started)
-    for o in np.unique(res.obj_id[pair_row]):  # load models once, before forking
+    for o in unique_ints(res.obj_id[pair_row]):  # load models once, before forking
         data.model(int(o))
     # Several chunks per process, largest first, handed out as processes free up.
     chunks = split_pairs_by_image(pair_gt, data, workers * 4)

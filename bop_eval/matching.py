@@ -10,6 +10,21 @@ from __future__ import annotations
 import numpy as np
 
 
+def unique_ints(a: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of an integer array (flattened): ``np.unique(a)`` for ints.
+
+    Why not ``np.unique``: its plain form (no ``return_*``) imports ``numpy.ma`` on first use, a
+    noticeable share of a short ``nerfpose eval`` run; sorting is all integer ids need.
+    """
+    a = np.sort(np.ravel(a))
+    if a.size < 2:
+        return a
+    keep = np.empty(a.size, bool)
+    keep[0] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    return a[keep]
+
+
 def bop19_gt_valid(gt_image: np.ndarray, gt_obj: np.ndarray, gt_visib: np.ndarray,
                    quota: dict[tuple[int, int], int]) -> np.ndarray:
     """BOP19 validity (visib_gt_min = -1): per target (image, object), the ``inst_count`` most
@@ -67,8 +82,10 @@ def greedy_match(pair_est: np.ndarray, pair_gt: np.ndarray, pair_err: np.ndarray
     # order) with an acceptable pair takes the GT.
     grp = est_group[pair_est]
     n_gt_of_group = np.zeros(int(est_group.max()) + 1 if len(est_group) else 0, np.int64)
-    uniq = np.unique(np.stack([grp, pair_gt]), axis=1)
-    np.add.at(n_gt_of_group, uniq[0], 1)
+    # distinct (group, GT) pairs, one integer key each (both are indices, far below 2^31)
+    n_gt_key = int(pair_gt.max()) + 1
+    key = unique_ints(grp.astype(np.int64) * n_gt_key + pair_gt)
+    np.add.at(n_gt_of_group, key // n_gt_key, 1)
     simple = n_gt_of_group[grp] <= 1
     # --- simple groups
     ps = np.flatnonzero(simple)
@@ -93,7 +110,7 @@ def greedy_match(pair_est: np.ndarray, pair_gt: np.ndarray, pair_err: np.ndarray
         bounds = np.r_[0, np.flatnonzero(np.diff(g_sorted)) + 1, len(order)]
         for a, b in zip(bounds[:-1], bounds[1:]):
             sel = order[a:b]
-            gts = np.unique(pair_gt[sel])
+            gts = unique_ints(pair_gt[sel])
             matched = np.zeros((len(gts), T), bool)
             col = np.searchsorted(gts, pair_gt[sel])
             ests = pair_est[sel]

@@ -79,6 +79,15 @@ def _as_dict(obj: Any, path: Path, what: str) -> dict:
 
 
 _JSON_NUMBERS = frozenset((int, float))
+_NO_BOX = [-1, -1, -1, -1]
+
+
+def _box(value: Any, path: Path, fld: str) -> tuple[int, int, int, int]:
+    """A box ``[x, y, w, h]`` (px) -> 4 ints: plain JSON ints as they are, other numbers truncated
+    (``int()``) after :func:`_floats`' checks (count, type, finiteness)."""
+    if type(value) is list and len(value) == 4 and all(type(v) is int for v in value):
+        return tuple(value)
+    return tuple(int(x) for x in _floats(value, 4, path, fld))
 
 
 def _floats(value: Any, n: int | None, path: Path, fld: str, finite: bool = True) -> np.ndarray:
@@ -387,9 +396,8 @@ def load_scene_gt_info(path: PathLike) -> dict[int, list[GtInfo]]:
             g = _as_dict(g, path, "GT info")
             where = f"image {im_id} GT {gt_id}"
             lst.append(GtInfo(
-                bbox_obj=tuple(int(x) for x in _floats(g.get("bbox_obj", [-1, -1, -1, -1]), 4, path, pre + "bbox_obj")),
-                bbox_visib=tuple(int(x) for x in _floats(g.get("bbox_visib", [-1, -1, -1, -1]), 4, path,
-                                                         pre + "bbox_visib")),
+                bbox_obj=_box(g.get("bbox_obj", _NO_BOX), path, pre + "bbox_obj"),
+                bbox_visib=_box(g.get("bbox_visib", _NO_BOX), path, pre + "bbox_visib"),
                 px_count_all=_integer(g.get("px_count_all", 0), path, pre + "px_count_all"),
                 px_count_valid=_integer(g.get("px_count_valid", 0), path, pre + "px_count_valid"),
                 px_count_visib=_integer(g.get("px_count_visib", 0), path, pre + "px_count_visib"),

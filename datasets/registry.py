@@ -15,8 +15,6 @@ from functools import cache
 from importlib import resources
 from pathlib import Path
 
-import yaml
-
 from nerfpose.errors import InputError
 
 BOP_DEFAULT_VSD_DELTA_MM = 15.0
@@ -84,8 +82,11 @@ def known_datasets() -> list[str]:
 
 @cache
 def _load_known(name: str) -> DatasetInfo:
+    import yaml  # here, not at the top: only a known dataset's lookup reads YAML (eval's start-up)
+
     p = _registry_files()[name]
-    d = yaml.safe_load(p.read_text(encoding="utf-8"))
+    # the safe loader, in C where PyYAML has libyaml (the same documents, several times faster)
+    d = yaml.load(p.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     scene_ids = d.get("scene_ids")
     return DatasetInfo(
         name=d["name"],

@@ -95,13 +95,19 @@ def test_pruned_equals_dense_to_the_bit(seed):
         assert got_p[k] == pytest.approx(_toolkit_mspd(Re[k], te[k], Rg[k], tg[k], K, pts, sR, sT), rel=1e-12, abs=1e-10)
 
 
-def test_unsafe_pairs_are_dense():
+@pytest.mark.parametrize("make", ["many", "few"])
+def test_unsafe_pairs_are_dense(make):
     """NaN / inf poses, and GT poses whose model crosses the camera plane (a division by ~0 possible),
-    take the dense path: NaN where numpy's max/min give NaN, the rest to the bit."""
-    pts, sR, sT, Re, te, Rg, tg = _case(3, n_pairs=12)
+    take the dense path: NaN where numpy's max/min give NaN, the rest to the bit. ``many``: the pruned
+    path over > 8 symmetries (a model of radius ~46 mm); ``few``: the filtered max (a box, half-diagonal
+    ~50 mm)."""
+    if make == "many":
+        pts, sR, sT, Re, te, Rg, tg = _case(3, n_pairs=12)
+    else:
+        pts, sR, sT, Re, te, Rg, tg = _few_sym_case(2, n_pairs=10)
     Re[0, 0, 0] = np.nan
     te[1, 2] = np.inf
-    tg[2] = [0.0, 0.0, 20.0]  # the model (radius ~46 mm) reaches z <= 0
+    tg[2] = [0.0, 0.0, 20.0]  # the model reaches z <= 0
     tg[3] = [0.0, 0.0, -500.0]  # behind the camera
     te[4] = [1e200, 0.0, 500.0]
     with np.errstate(all="ignore"):
@@ -172,22 +178,6 @@ def test_few_symmetries_filtered_equals_dense_to_the_bit(seed):
         assert np.array_equal(got_s, _dense_mssd(Re, te, Rg, tg, pts, sR[:S], sT[:S]))
         assert np.array_equal(got_p, _dense_mspd(Re, te, Rg, tg, K, pts, sR[:S], sT[:S]))
     assert np.sum(got_s == 0.0) >= 3  # exact GT copies
-
-
-def test_few_symmetries_unsafe_pairs_are_dense():
-    pts, sR, sT, Re, te, Rg, tg = _few_sym_case(2, n_pairs=10)
-    Re[0, 0, 0] = np.nan
-    te[1, 2] = np.inf
-    tg[2] = [0.0, 0.0, 20.0]  # the box (half-diagonal ~50 mm) reaches z <= 0
-    tg[3] = [0.0, 0.0, -500.0]
-    te[4] = [1e200, 0.0, 500.0]
-    with np.errstate(all="ignore"):
-        got_p = mspd(Re, te, Rg, tg, K, pts, sR, sT)
-        want_p = _dense_mspd(Re, te, Rg, tg, K, pts, sR, sT)
-        got_s = mssd(Re, te, Rg, tg, pts, sR, sT)
-        want_s = _dense_mssd(Re, te, Rg, tg, pts, sR, sT)
-    assert np.array_equal(got_p, want_p, equal_nan=True) and np.isnan(got_p[0])
-    assert np.array_equal(got_s, want_s, equal_nan=True) and np.isnan(got_s[0])
 
 
 def test_filtered_max_is_exact_within_the_bound():

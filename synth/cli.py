@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import argparse
 
+from nerfpose.capture.board import load_board
 from nerfpose.errors import InputError
+from nerfpose.progress import progress_bar as tqdm
+from nerfpose.synth.generate import SynthConfig, make_capture
+from nerfpose.synth.objects import KNOWN_OBJECTS
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -22,8 +26,6 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from nerfpose.synth.objects import KNOWN_OBJECTS
-
     parser.add_argument("out", metavar="OUT", help="output folder (replaced atomically when it exists)")
     parser.add_argument("--object", default="blob",
                         help=f"procedural object ({', '.join(KNOWN_OBJECTS)}) or a mesh file (.obj with texture, "
@@ -59,10 +61,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from nerfpose.capture.board import load_board
-    from nerfpose.progress import progress_bar as tqdm
-    from nerfpose.synth.generate import SynthConfig, make_capture
-
     board = load_board(args.board) if args.board else None
     w, h = args.size
     cfg = SynthConfig(object=args.object, mesh_units=args.mesh_units, mesh_up=args.mesh_up, frames=args.frames,

@@ -22,7 +22,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from nerfpose.app.pipeline import load_config, object_layout, run_pipeline
 from nerfpose.atomic import write_json, write_text
+from nerfpose.datasets.bop_io import load_mask, load_ply, load_scene_camera, load_scene_gt
+from nerfpose.geometry import make_T
+from nerfpose.metrics import camera_pose_errors, mask_iou
+from nerfpose.render import MeshRenderer
+from nerfpose.synth.generate import SynthConfig, make_capture
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +50,7 @@ class DemoSettings:
 
 # The regressor gets most of the budget: the lighter network (ResNet18, narrow decoder, a pre-rendered
 # novel-view bank) learns less per step than the paper's ResNet34 but as much per CPU-second, its steps
-# about 1.8x cheaper (regress/design.md's throughput table; the demo's figures in benchmarks/RESULTS.md).
+# cheaper (regress/design.md's throughput table; the demo's figures in benchmarks/RESULTS.md).
 _LIGHT = (("backbone", "resnet18"), ("decoder_channels", "128,64,32,32"), ("novel_refresh", 0))
 FULL = DemoSettings(frames=100, test_frames=30, reconstruct_iters=1500, reconstruct_max_size=320, train_steps=1200,
                     train_options=_LIGHT)
@@ -73,35 +79,24 @@ def pipeline_config(out: Path, synth_root: Path, s: DemoSettings) -> dict:
 
 
 def grade_capture(scene: Path, gt_scene: Path) -> dict:
-    """Median / max rotation (deg) and translation (mm) error of the capture's camera poses."""
-    from nerfpose.datasets.bop_io import load_scene_camera
-    from nerfpose.geometry import rotation_angle_deg
-
+    """Median / max rotation (deg) and camera-centre (mm) error of the capture's camera poses."""
     est, gt = load_scene_camera(scene / "scene_camera.json"), load_scene_camera(gt_scene / "scene_camera.json")
-    ids = [i for i in est if i in gt and est[i].R_w2c is not None]
-    if not ids:
+    err = camera_pose_errors({i: c.cam_from_world for i, c in est.items() if c.cam_from_world is not None},
+                             {i: c.cam_from_world for i, c in gt.items() if c.cam_from_world is not None})
+    if not err.ids:
         return {"frames": 0}
-    re = np.array([rotation_angle_deg(est[i].R_w2c, gt[i].R_w2c) for i in ids])
-    # camera centres in the world (board) frame
-    te = np.array([np.linalg.norm(-est[i].R_w2c.T @ est[i].t_w2c + gt[i].R_w2c.T @ gt[i].t_w2c) for i in ids])
-    return {"frames": len(ids), "rot_err_deg_median": float(np.median(re)), "rot_err_deg_max": float(re.max()),
+    re, te = err.rot_deg, err.centre_mm
+    return {"frames": len(err.ids), "rot_err_deg_median": float(np.median(re)), "rot_err_deg_max": float(re.max()),
             "centre_err_mm_median": float(np.median(te)), "centre_err_mm_max": float(te.max())}
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    u = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / u) if u else 1.0
 
 
 def grade_labels(scene: Path, gt_scene: Path) -> dict:
     """Median / 5th-percentile IoU of the label masks (mask_visib) against the GT ones."""
-    from nerfpose.datasets.bop_io import load_mask
-
     ious = []
     for p in sorted((scene / "mask_visib").glob("*.png")):
         g = gt_scene / "mask_visib" / p.name
         if g.exists():
-            ious.append(_iou(load_mask(p), load_mask(g)))
+            ious.append(mask_iou(load_mask(p), load_mask(g)))
     if not ious:
         return {"frames": 0}
     return {"frames": len(ious), "mask_iou_median": float(np.median(ious)), "mask_iou_p5": float(np.percentile(ious, 5))}
@@ -109,10 +104,6 @@ def grade_labels(scene: Path, gt_scene: Path) -> dict:
 
 def grade_reconstruction(ds_root: Path, scene: Path, gt_scene: Path, obj_id: int = 1) -> dict:
     """NeRF IoU: the exported model rendered at the pseudo-GT poses against the GT full masks."""
-    from nerfpose.datasets.bop_io import load_mask, load_ply, load_scene_camera, load_scene_gt
-    from nerfpose.geometry import make_T
-    from nerfpose.render import MeshRenderer
-
     mesh = load_ply(ds_root / "models" / f"obj_{obj_id:06d}.ply")
     r = MeshRenderer.from_trimesh(mesh)
     poses = load_scene_gt(scene / "scene_gt.json")
@@ -124,7 +115,7 @@ def grade_reconstruction(ds_root: Path, scene: Path, gt_scene: Path, obj_id: int
             continue
         gm = load_mask(g)
         m = r.render_mask(cams[im_id].K, make_T(insts[0].R, insts[0].t), gm.shape[1], gm.shape[0])
-        ious.append(_iou(m, gm))
+        ious.append(mask_iou(m, gm))
     return {"frames": len(ious), "nerf_mask_iou": float(np.median(ious)) if ious else 0.0}
 
 
@@ -134,9 +125,6 @@ def grade_reconstruction(ds_root: Path, scene: Path, gt_scene: Path, obj_id: int
 def run_demo(out: Path, fast: bool = False, object_name: str = "blob", seed: int = 0,
              settings: DemoSettings | None = None) -> dict:
     """Make a synthetic capture, run the pipeline on it and grade every stage. Returns the report."""
-    from nerfpose.app.pipeline import load_config, run_pipeline
-    from nerfpose.synth.generate import SynthConfig, make_capture
-
     s = settings or (FAST if fast else FULL)
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -153,15 +141,16 @@ def run_demo(out: Path, fast: bool = False, object_name: str = "blob", seed: int
     t_synth = time.perf_counter() - t0
     cfg_path = out / "demo_pipeline.yaml"
     write_text(cfg_path, yaml.safe_dump(pipeline_config(out, synth_root, s), sort_keys=False))
-    report = run_pipeline(load_config(cfg_path))
+    cfg = load_config(cfg_path)
+    report = run_pipeline(cfg)
     stages = report["objects"]["demo"]
-    root = out / "runs" / "demo"
-    ds_root = root / "dataset"
-    scene = ds_root / "train" / "000001"
+    obj = cfg.objects[0]
+    lay = object_layout(cfg.out, obj)
+    ds_root, scene = lay.dataset, lay.scene
     gt_scene = synth_root / "gt" / "train" / "000001"
-    scores = _read(root / "eval" / "nerfpose_gt-test" / "scores_bop19.json")
+    scores = _read(lay.scores(obj.test_root))
     add_01 = scores.get("errors", {}).get("add", {}).get("average_recall")
-    pred = _read(root / "predictions" / "predict_report.json")
+    pred = _read(lay.predictions / "predict_report.json")
     rec = grade_reconstruction(ds_root, scene, gt_scene)
     demo = {
         "bop19_average_recall": scores.get("bop19_average_recall"),

@@ -66,7 +66,10 @@ from typing import Any
 import yaml
 
 from nerfpose import __version__
+from nerfpose.app.verbs import main as run_stage_verb
+from nerfpose.app.verbs import verb_parser
 from nerfpose.atomic import write_json, write_text
+from nerfpose.cluster import add_ray_argument, cluster_gpus, connected
 from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -224,8 +227,6 @@ def check_sections(cfg: PipelineConfig, lines: dict[tuple[str, ...], int] | None
     """Every stage's options, before any stage runs: each key of a section must be an option of that
     stage's command that the pipeline does not set itself, and the command line the pipeline will run
     must parse (types, choices). Raises :class:`InputError` naming the file, line and ``STAGE/KEY``."""
-    from nerfpose.app.cli import verb_parser
-
     lines = lines or {}
     used: set[str] = set()
     for obj in cfg.objects:
@@ -314,8 +315,6 @@ class Stage:
 
 def _negatable(verb: str) -> frozenset[str]:
     """The ``--flag`` options of ``nerfpose VERB`` that have a ``--no-flag`` (BooleanOptionalAction)."""
-    from nerfpose.app.cli import verb_parser
-
     return frozenset(o for a in verb_parser(verb)._actions if isinstance(a, argparse.BooleanOptionalAction)
                      for o in a.option_strings if not o.startswith("--no-"))
 
@@ -348,17 +347,53 @@ def _read_json(path: Path) -> dict:
         return {}
 
 
-def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
-    """The stages of one object, wired through the files of docs/architecture.md.
+@dataclass(frozen=True)
+class ObjectLayout:
+    """Where the pipeline puts one object's files, all under ``OUT/NAME/`` (:func:`object_layout`).
 
-    Layout under ``OUT/NAME/``: ``dataset/`` (the weak-label BOP dataset: ``train/000001`` scene,
-    ``models/``, ``nerf/``, ``checkpoints/``), ``predictions/``, ``align.json``, ``eval/``.
+    The one place that knows the layout: the stages are wired through it (:func:`build_stages`) and
+    readers of a run (the demo, benchmarks) take their paths from it rather than re-deriving them.
     """
-    root = cfg.out / obj.name
+
+    root: Path
+    """``OUT/NAME``."""
+    dataset: Path
+    """``ROOT/dataset``: the weak-label BOP dataset (``train/000001``, ``models/``, ``nerf/``, ``checkpoints/``)."""
+    scene: Path
+    """``dataset/train/000001``: the captured scene, its labels, pseudo-GT and NOCS maps."""
+    checkpoint: Path
+    """``dataset/checkpoints/regressor_obj_{id:06d}.pt``."""
+    predictions: Path
+    """``ROOT/predictions``: the result CSV and ``predict_report.json``."""
+    align: Path
+    """``ROOT/align.json`` (canonical -> GT model frame)."""
+    eval: Path
+    """``ROOT/eval``: one folder per result CSV."""
+
+    def results_csv(self, test_root: Path) -> Path:
+        """The BOP19 result CSV of the test dataset ``test_root`` (its folder name is the dataset name)."""
+        return self.predictions / f"nerfpose_{test_root.name}-test.csv"
+
+    def scores(self, test_root: Path) -> Path:
+        """``scores_bop19.json`` of the evaluation of :meth:`results_csv`."""
+        return self.eval / self.results_csv(test_root).stem / "scores_bop19.json"
+
+
+def object_layout(out: Path, obj: ObjectSpec) -> ObjectLayout:
+    """The files of object ``obj`` of a pipeline whose ``out`` is ``out`` (see :class:`ObjectLayout`)."""
+    root = out / obj.name
     ds_root = root / "dataset"
-    scene = ds_root / "train" / "000001"
+    return ObjectLayout(root=root, dataset=ds_root, scene=ds_root / "train" / "000001",
+                        checkpoint=ds_root / "checkpoints" / f"regressor_obj_{obj.obj_id:06d}.pt",
+                        predictions=root / "predictions", align=root / "align.json", eval=root / "eval")
+
+
+def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
+    """The stages of one object, wired through the files of docs/architecture.md and the layout of
+    :func:`object_layout`."""
+    lay = object_layout(cfg.out, obj)
+    ds_root, scene, ckpt = lay.dataset, lay.scene, lay.checkpoint
     sec = cfg.sections
-    ckpt = ds_root / "checkpoints" / f"regressor_obj_{obj.obj_id:06d}.pt"
     cap = ["capture", str(obj.frames), "--out", str(scene)]
     if obj.board:
         cap += ["--board", str(obj.board)]
@@ -389,29 +424,29 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
               previews=[ckpt.with_name(ckpt.stem + "_loss.png")]),
     ]
     if obj.test_root is not None:
-        pred_dir = root / "predictions"
-        csv = pred_dir / f"nerfpose_{obj.test_root.name}-test.csv"
+        pred_dir = lay.predictions
+        csv = lay.results_csv(obj.test_root)
         stages.append(Stage(
             "predict", [ckpt, ds_root / "models", obj.test_root / "test"], [csv],
             ["predict", str(obj.test_root), "--split", "test", "--method", "nerfpose", "--checkpoint", str(ckpt),
              "--obj-id", str(obj.obj_id), "--out", str(pred_dir)] + _opts(sec["predict"], "predict"),
             figures=lambda: _read_json(pred_dir / "predict_report.json")))
-        ev_argv = ["eval", str(csv), "--datasets-root", str(obj.test_root.parent), "--out", str(root / "eval")]
+        ev_argv = ["eval", str(csv), "--datasets-root", str(obj.test_root.parent), "--out", str(lay.eval)]
         ev_inputs = [csv, obj.test_root / "test"]
         gt_train = obj.test_root / "train" / "000001" / "scene_gt.json"
         if gt_train.exists():
             # Predictions are in the reconstruction's canonical frame: grade them in the GT model
             # frame through the offset computed from the training frames (the paper's protocol).
             stages.append(Stage(
-                "align", [scene / "scene_gt.json", gt_train], [root / "align.json"],
+                "align", [scene / "scene_gt.json", gt_train], [lay.align],
                 ["align", "--pseudo-gt", str(scene / "scene_gt.json"), "--gt", str(gt_train), "--obj-id",
-                 str(obj.obj_id), "--out", str(root / "align.json")] + _opts(sec["align"], "align"),
-                figures=lambda: _align_figures(root / "align.json")))
-            ev_argv += ["--align", str(root / "align.json")]
-            ev_inputs.append(root / "align.json")
+                 str(obj.obj_id), "--out", str(lay.align)] + _opts(sec["align"], "align"),
+                figures=lambda: _align_figures(lay.align)))
+            ev_argv += ["--align", str(lay.align)]
+            ev_inputs.append(lay.align)
         stages.append(Stage(
-            "eval", ev_inputs, [root / "eval" / csv.stem / "scores_bop19.json"], ev_argv + _opts(sec["eval"], "eval"),
-            figures=lambda: _eval_figures(root / "eval" / csv.stem / "scores_bop19.json")))
+            "eval", ev_inputs, [lay.scores(obj.test_root)], ev_argv + _opts(sec["eval"], "eval"),
+            figures=lambda: _eval_figures(lay.scores(obj.test_root))))
     return stages
 
 
@@ -523,13 +558,11 @@ def run_pipeline(cfg: PipelineConfig, run_cli: Callable[[list[str]], int] | None
     parallel as chains of Ray tasks (:func:`_run_ray`); the report is the same, plus a ``ray`` entry.
     """
     if run_cli is None:
-        from nerfpose.app.cli import main as run_cli
+        run_cli = run_stage_verb
     cfg.out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     report: dict[str, Any] = {"config": str(cfg.path), "version": __version__, "objects": {}}
     if ray_address is not None:
-        from nerfpose.cluster import connected
-
         with connected(ray_address) as ray:
             failures = _run_ray(ray, cfg, run_cli, stages, report)
     else:
@@ -620,8 +653,6 @@ def _run_ray(ray, cfg: PipelineConfig, run_cli, stages: tuple[str, ...], report:
     failures (one per failed object, the others go on)."""
     import secrets
 
-    from nerfpose.cluster import cluster_gpus
-
     gpus = cluster_gpus(ray)
     names = [s for s in STAGES if s in stages]
     opts = {s: stage_resources(cfg, s, gpus) for s in names}
@@ -700,8 +731,6 @@ def _fmt(v: Any) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="pipeline YAML (see `nerfpose pipeline --help` / examples/)")
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated subset of {','.join(STAGES)}")
-    from nerfpose.cluster import add_ray_argument
-
     add_ray_argument(p, "the objects' stages")
 
 

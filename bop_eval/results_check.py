@@ -99,7 +99,7 @@ def check_results(res: Results, path: str | None = None) -> CheckReport:
         for k in np.flatnonzero(diff > TIME_TOLERANCE_S):
             f0 = first[inv[k]]
             rep.problems.append(InputError(
-                f"time {res.time[k]!r} differs from {res.time[f0]!r} on line {int(line[f0])} for the same image "
+                f"time {float(res.time[k])!r} differs from {float(res.time[f0])!r} on line {int(line[f0])} for the same image "
                 f"(scene {int(res.scene_id[k])}, image {int(res.im_id[k])}); all rows of an image must carry the "
                 f"same time (within {TIME_TOLERANCE_S * 1000:g} ms)", file=path, line=int(line[k]), field="time"))
         if np.any(res.time < 0):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.bop_eval.synthetic import image_targets
@@ -151,8 +152,6 @@ def make_coco_results(dataset_dir: str | Path, kind: str = "gt", seed: int = 0, 
     detections dropped; ``tied`` scores on 3 levels, and a shifted copy before each third detection.
     compressed: RLE counts as COCO strings for every other entry (else all uncompressed lists).
     """
-    import cv2
-
     from nerfpose.bop_eval.coco import bbox_from_binary_mask, binary_mask_to_rle, rle_to_string
 
     if kind not in RESULT_KINDS:

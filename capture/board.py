@@ -24,6 +24,7 @@ import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
@@ -75,15 +76,11 @@ class BoardSpec:
 
 def dictionary_names() -> list[str]:
     """The OpenCV predefined ArUco dictionary names (``DICT_...``)."""
-    import cv2
-
     return sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
 
 
 def get_dictionary(name: str):
     """OpenCV dictionary object by name (``DICT_6X6_250``); unknown names list the known ones."""
-    import cv2
-
     if not isinstance(name, str) or not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
         raise InputError(f"unknown ArUco dictionary {name!r}; known: {', '.join(dictionary_names())}",
                          field="dictionary")
@@ -169,8 +166,6 @@ def save_board(path: str | os.PathLike, spec: BoardSpec) -> None:
 
 def make_cv_board(spec: BoardSpec):
     """The OpenCV board object (``cv2.aruco.CharucoBoard`` or ``cv2.aruco.GridBoard``), lengths in mm."""
-    import cv2
-
     d = get_dictionary(spec.dictionary)
     if spec.type == "charuco":
         b = cv2.aruco.CharucoBoard((spec.squares_x, spec.squares_y), float(spec.square_mm), float(spec.marker_mm), d)

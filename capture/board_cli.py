@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.atomic import atomic_open
@@ -24,8 +25,6 @@ def render_print(spec: BoardSpec, dpi: float = 300.0, text_mm: float = 8.0) -> n
 
     One pixel is 25.4 / dpi mm, so the pattern is exactly ``spec.size_mm`` when printed at ``dpi``.
     """
-    import cv2
-
     ppm = dpi / MM_PER_INCH
     img = board_image(spec, ppm, margin=False)
     m = int(round(spec.margin_mm * ppm))

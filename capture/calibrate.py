@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from nerfpose.errors import InputError
@@ -81,8 +82,6 @@ def _spread_pick(idx: list[int], n: int) -> list[int]:
 
 
 def _flags(names: tuple[str, ...]) -> int:
-    import cv2
-
     f = 0
     for n in names:
         f |= getattr(cv2, n)
@@ -109,8 +108,6 @@ def calibrate(dets: list[FrameDetection], detector: BoardDetector, image_size: t
     Raises:
         InputError: fewer than 4 usable frames.
     """
-    import cv2
-
     if detector.spec.type != "charuco":
         raise InputError("--calibrate needs a ChArUco board (type: charuco)", field="type")
     w, h = image_size

@@ -22,6 +22,7 @@ Conventions: pixel coordinates are OpenCV's (the centre of pixel (i, j) at (i, j
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from .board import BoardSpec, board_image
@@ -60,8 +61,6 @@ def local_homographies(targets_mm: np.ndarray, src_mm: np.ndarray, src_px: np.nd
     Returns:
         H (N, 3, 3) (NaN where too few points), and the points used per target (N,).
     """
-    import cv2
-
     targets_mm = np.asarray(targets_mm, dtype=np.float64).reshape(-1, 2)
     src_mm = np.asarray(src_mm, dtype=np.float64).reshape(-1, 2)
     src_px = np.asarray(src_px, dtype=np.float64).reshape(-1, 2)

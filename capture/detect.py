@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from .board import BoardSpec, charuco_corners_mm, make_cv_board, marker_corners_mm
@@ -129,8 +130,6 @@ class BoardDetector:
     """Detects one board in grey or colour images. Thread-safe (one OpenCV detector per thread)."""
 
     def __init__(self, spec: BoardSpec, config: DetectorConfig = DetectorConfig()) -> None:
-        import cv2
-
         if config.marker_refinement not in REFINEMENTS:
             raise ValueError(f"marker_refinement must be one of {sorted(REFINEMENTS)}")
         self.spec = spec
@@ -293,8 +292,6 @@ def corner_symmetry(gray: np.ndarray, corners_px: np.ndarray, rel_radius: float 
     Returns:
         (N,) float defects (dimensionless, about 0.03-0.1 on a clean sharp corner; compare within a capture).
     """
-    import cv2
-
     pts = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
     if len(pts) == 0:
         return np.zeros(0)
@@ -353,8 +350,6 @@ def blur_measure(gray: np.ndarray, points_px: np.ndarray | None = None) -> float
 
     Higher is sharper; compare frames of one capture (it depends on the scene), not absolute values.
     """
-    import cv2
-
     h, w = gray.shape[:2]
     if points_px is not None and len(points_px):
         x0, y0 = np.floor(points_px.min(0)).astype(int)
@@ -397,8 +392,6 @@ def solve_board_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.nd
         ``inliers`` (N,) bool, ``rot_std_deg``, ``trans_std_mm``; or None when no pose puts the board in
         front of the camera.
     """
-    import cv2
-
     obj = np.ascontiguousarray(obj, dtype=np.float64).reshape(-1, 3)
     img = np.ascontiguousarray(img, dtype=np.float64).reshape(-1, 2)
     dist = np.zeros(5) if dist is None else np.asarray(dist, dtype=np.float64).ravel()

@@ -11,6 +11,7 @@ printed margin in mm, when drawn).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from nerfpose.geometry import look_at
@@ -29,8 +30,6 @@ def board_homography(K: np.ndarray, cam_from_board: np.ndarray, px_per_mm: float
 
 def distort_image(img: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Resample a pinhole image (H, W[, C]) into the distorted geometry of (K, dist) (OpenCV model)."""
-    import cv2
-
     h, w = img.shape[:2]
     us, vs = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     pts = np.stack([us.ravel(), vs.ravel()], axis=-1).reshape(-1, 1, 2)
@@ -54,8 +53,6 @@ def render_board(spec: BoardSpec, K: np.ndarray, cam_from_board: np.ndarray, wid
         table_mm: when > 0, the board lies on a textured table extending this far around it (a
             texture COLMAP can match; the same ``table_seed`` gives the same table in every frame).
     """
-    import cv2
-
     src = board_image(spec, px_per_mm, margin=True)
     m = spec.margin_mm
     if table_mm > 0:

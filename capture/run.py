@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.atomic import atomic_dir, write_json
@@ -81,8 +82,6 @@ def diagnose_board(src: FrameSource, dets: list[FrameDetection], spec: BoardSpec
                    board_file: str | None) -> str | None:
     """A hint when the board was never found: the other ``legacy_pattern`` setting, another dictionary,
     or marker ids that this board does not have. None when nothing better is found."""
-    import cv2
-
     from .board import get_dictionary
 
     with_markers = [d.index for d in dets if d.n_markers > 0][:8]
@@ -409,7 +408,8 @@ def _read_only(src: FrameSource, workers: int, upd) -> list[FrameDetection]:
         index, name, load = item
         try:
             im = load()
-        except Exception:
+        except Exception as e:  # a decoder error on one frame must not stop the capture
+            log.warning("frame %s: %s", name, e)
             im = None
         if im is None:
             return FrameDetection(index=index, name=name, width=0, height=0, reason="unreadable")

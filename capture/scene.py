@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.datasets.bop_io import SceneCamera, save_png, save_scene_camera
@@ -23,8 +24,6 @@ class Undistorter:
     """Remaps (distorted) frames to the pinhole geometry of the same ``K`` (OpenCV model)."""
 
     def __init__(self, K: np.ndarray, dist: np.ndarray | None, width: int, height: int) -> None:
-        import cv2
-
         self.K = np.asarray(K, dtype=np.float64)
         self.dist = None if dist is None else np.asarray(dist, dtype=np.float64).ravel()
         self.size = (int(width), int(height))
@@ -33,8 +32,6 @@ class Undistorter:
             self.maps = cv2.initUndistortRectifyMap(self.K, self.dist, None, self.K, self.size, cv2.CV_32FC1)
 
     def __call__(self, image_bgr: np.ndarray) -> np.ndarray:
-        import cv2
-
         if self.maps is None:
             return image_bgr
         return cv2.remap(image_bgr, self.maps[0], self.maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -54,7 +51,7 @@ def write_rgb(scene_dir: PathLike, im_id: int, image_bgr: np.ndarray) -> Path:
 
 def write_scene_camera(scene_dir: PathLike, K: np.ndarray, poses: dict[int, np.ndarray]) -> None:
     """``scene_camera.json`` from {im_id: cam_from_board (4, 4) mm}."""
-    cams = {i: SceneCamera(K=np.asarray(K, np.float64), depth_scale=1.0, R_w2c=T[:3, :3], t_w2c=T[:3, 3])
+    cams = {i: SceneCamera(K=np.asarray(K, np.float64), depth_scale=1.0, R_cam_from_world=T[:3, :3], t_cam_from_world=T[:3, 3])
             for i, T in poses.items()}
     save_scene_camera(Path(scene_dir) / "scene_camera.json", cams)
 
@@ -62,8 +59,6 @@ def write_scene_camera(scene_dir: PathLike, K: np.ndarray, poses: dict[int, np.n
 def preview_image(spec: BoardSpec | None, poses: dict[int, np.ndarray], size: int = 900) -> np.ndarray:
     """Top view (board frame x right, y down) of the board with the camera centres, their path and
     viewing directions; colour = height above the board (blue low, red high). (H, W, 3) uint8 RGB."""
-    import cv2
-
     ids = sorted(poses)
     if not ids:
         return np.full((size, size, 3), 255, np.uint8)

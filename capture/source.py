@@ -12,6 +12,7 @@ import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.errors import InputError
@@ -23,8 +24,6 @@ VIDEO_EXTS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", 
 
 
 def _read_image(path: Path) -> np.ndarray | None:
-    import cv2
-
     im = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if im is None or im.size == 0:
         return None
@@ -56,8 +55,6 @@ class FrameSource:
             if self.path.suffix.lower() in IMAGE_EXTS:
                 raise InputError("expected a folder of frames or a video, got a single image", file=self.path)
             self.kind = "video"
-            import cv2
-
             cap = cv2.VideoCapture(str(self.path))
             ok = cap.isOpened()
             cap.release()
@@ -84,8 +81,6 @@ class FrameSource:
             yield i, self.name_of(i), (lambda im=im: im)
 
     def _video_frames(self, indices: set[int] | None) -> Iterator[tuple[int, np.ndarray]]:
-        import cv2
-
         cap = cv2.VideoCapture(str(self.path))
         try:
             i = -1

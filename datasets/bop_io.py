@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from nerfpose.atomic import atomic_open, write_json
@@ -225,22 +226,23 @@ class SceneCamera:
     Attributes:
         K: (3, 3) intrinsics.
         depth_scale: depth PNG value x depth_scale = mm.
-        R_w2c, t_w2c: ``cam_from_world`` rotation (3, 3) and translation (3,) in mm, or None.
+        R_cam_from_world, t_cam_from_world: rotation (3, 3) and translation (3,) mm of ``cam_from_world``
+            (the file's ``cam_R_w2c`` / ``cam_t_w2c``), or None.
     """
 
     K: np.ndarray
     depth_scale: float = 1.0
-    R_w2c: np.ndarray | None = None
-    t_w2c: np.ndarray | None = None
+    R_cam_from_world: np.ndarray | None = None
+    t_cam_from_world: np.ndarray | None = None
 
     @property
     def cam_from_world(self) -> np.ndarray | None:
         """4x4 ``cam_from_world`` (mm) or None when the file has no world pose."""
-        if self.R_w2c is None or self.t_w2c is None:
+        if self.R_cam_from_world is None or self.t_cam_from_world is None:
             return None
         T = np.eye(4)
-        T[:3, :3] = self.R_w2c
-        T[:3, 3] = self.t_w2c
+        T[:3, :3] = self.R_cam_from_world
+        T[:3, 3] = self.t_cam_from_world
         return T
 
 
@@ -295,7 +297,7 @@ def load_scene_camera(path: PathLike) -> dict[int, SceneCamera]:
             R = _floats(_get(v, "cam_R_w2c", path, f"image {im_id}"), 9, path, pre + "cam_R_w2c").reshape(3, 3)
             t = _floats(_get(v, "cam_t_w2c", path, f"image {im_id}"), 3, path, pre + "cam_t_w2c")
         out[im_id] = SceneCamera(K=K, depth_scale=_number(v.get("depth_scale", 1.0), path, pre + "depth_scale"),
-                                 R_w2c=R, t_w2c=t)
+                                 R_cam_from_world=R, t_cam_from_world=t)
     return dict(sorted(out.items()))
 
 
@@ -305,9 +307,9 @@ def save_scene_camera(path: PathLike, cams: dict[int, SceneCamera]) -> None:
     for im_id in sorted(cams):
         c = cams[im_id]
         e: dict[str, Any] = {"cam_K": _flat(c.K), "depth_scale": float(c.depth_scale)}
-        if c.R_w2c is not None:
-            e["cam_R_w2c"] = _flat(c.R_w2c)
-            e["cam_t_w2c"] = _flat(c.t_w2c)
+        if c.R_cam_from_world is not None:
+            e["cam_R_w2c"] = _flat(c.R_cam_from_world)
+            e["cam_t_w2c"] = _flat(c.t_cam_from_world)
         d[str(im_id)] = e
     _write_bop_json(path, d)
 
@@ -556,8 +558,6 @@ def save_test_targets(path: PathLike, targets: list[Target]) -> None:
 
 
 def _read_image(path: Path) -> np.ndarray:
-    import cv2
-
     if not path.is_file():
         raise InputError("image not found", file=path)
     ext = path.suffix.lower()
@@ -581,8 +581,6 @@ def load_depth(path: PathLike, depth_scale: float = 1.0) -> np.ndarray:
 
 def save_depth(path: PathLike, depth_mm: np.ndarray, depth_scale: float = 1.0) -> None:
     """Write depth (H, W) in mm as uint16 PNG storing round(depth / depth_scale); 0 = no measurement."""
-    import cv2
-
     v = np.round(np.nan_to_num(np.asarray(depth_mm, dtype=np.float64), nan=0.0) / depth_scale)
     if v.max(initial=0) > 65535:
         raise ValueError(f"depth exceeds uint16 range with depth_scale {depth_scale}: max {v.max()}")
@@ -620,8 +618,6 @@ def save_mask(path: PathLike, mask: np.ndarray) -> None:
 
 def save_png(path: PathLike, image: np.ndarray) -> None:
     """Write an image array (H, W[, 3|4]) uint8/uint16, RGB order, as PNG (atomic)."""
-    import cv2
-
     im = np.asarray(image)
     if im.ndim == 3 and im.shape[2] in (3, 4):
         im = im[..., ::-1] if im.shape[2] == 3 else im[..., [2, 1, 0, 3]]
@@ -634,8 +630,6 @@ def save_png(path: PathLike, image: np.ndarray) -> None:
 
 def load_rgb(path: PathLike) -> np.ndarray:
     """Read a colour image -> (H, W, 3) uint8 RGB."""
-    import cv2
-
     path = Path(path)
     im = _read_image(path)
     if im.ndim == 2:

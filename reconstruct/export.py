@@ -149,8 +149,8 @@ def diameter_mm(vertices: np.ndarray) -> float:
     v = np.asarray(vertices, np.float64)
     try:
         v = v[ConvexHull(v).vertices]
-    except Exception:  # noqa: BLE001 - degenerate hulls: use all points
-        pass
+    except Exception as e:  # noqa: BLE001 - degenerate hulls (flat, too few points): use all points
+        log.debug("diameter: no convex hull of %d points (%s); all points used", len(v), e)
     return float(pdist(v).max()) if len(v) > 1 else 0.0
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -44,8 +45,7 @@ def box_morph(m: torch.Tensor, r: int, dilate: bool = True) -> torch.Tensor:
     """Dilation (or erosion) of a bool grid ``m`` (nz, ny, nx) by a cube of ``2 r + 1`` voxels, as three
     passes of shifted ORs (ANDs) along the axes: the same as ``max_pool3d(m, 2 r + 1, 1, r)`` (voxels
     beyond the grid count as unset for a dilation and as set for an erosion, as max-pooling's padding
-    does) at about 1/50 of its time on a 5M-voxel grid (one CPU thread: 0.51 s -> 0.010 s for r = 1,
-    1.17 s -> 0.013 s for an erosion with r = 2)."""
+    does), at a small fraction of max-pooling's time: it runs on every coarse-to-fine step's grids."""
     for dim in range(m.dim()):
         out = m.clone()
         n = m.shape[dim]
@@ -283,8 +283,7 @@ class GridField(torch.nn.Module):
         """Default distance between samples along a ray: half a voxel, for a density and for a
         signed-distance field (NeuS's section opacities integrate the surface exactly whatever the step,
         since the transmittance telescopes to ``Phi(f_end) / Phi(f_start)``; the step only sets where
-        along the ray the colour is read. Blob's surface stage, 300 steps: a quarter voxel gave 28.15 dB
-        held-out at 15.4 samples per ray, half a voxel 28.11 dB at 8.4)."""
+        along the ray the colour is read, and a finer step costs samples without a better fit)."""
         return 0.5 * self.voxel_mm
 
     # ---- geometry of the grid
@@ -532,8 +531,6 @@ def visual_hull(masks: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, lo
     Returns:
         (inside (nz, ny, nx) bool, lo (3,), hi (3,)) of the voxel centres used.
     """
-    import cv2
-
     lo, hi, (nz, ny, nx) = grid_shape(lo, hi, n_max)
     xs, ys, zs = (np.linspace(lo[i], hi[i], n) for i, n in enumerate((nx, ny, nz)))
     Z, Y, X = np.meshgrid(zs, ys, xs, indexing="ij")

@@ -2,20 +2,21 @@
 
 The paper renders masks from an octree of the NeRF. Here the extracted surface (the field's level set,
 ``models/obj_XXXXXX.ply``) is ray-cast with :class:`nerfpose.render.MeshRenderer` inside the projected
-box of the model only (0.3-0.5 ms at 160x120 on one CPU core). A level set cannot reproduce the
+box of the model only (cheap: the pose solver renders many hypotheses). A level set cannot reproduce the
 volumetric silhouette exactly: where a ray grazes the object, the rendered opacity integrates the
 density along a chord whose length depends on the local curvature, so the opacity-0.5 contour sits
-at different density levels on round walls and on sharp rims (on the synthetic captures the mesh
-masks' IoU against the volumetric ones is 0.987-0.994 on average, 0.972 at worst, at 160x120). With
+at different density levels on round walls and on sharp rims, so its masks differ from the
+volumetric ones along the contour. With
 the field (``from_reconstruction``), the pixels within ``band_px`` of the mesh's contour are
 volume-rendered (opacity > 0.5, as the full render thresholds it), the others taken from the mesh:
-the volumetric mask (IoU 1.0 on those captures) at 2.6-4.6 ms (benchmarks/reconstruct_quality.py).
+the volumetric mask at a mesh render's cost (figures: benchmarks/reconstruct_quality.py, RESULTS.md).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.geometry import pixel_rays
@@ -85,8 +86,6 @@ class MaskRenderer:
         mask = out.full("mask", False)
         if self.field is None or not mask.any():
             return mask
-        import cv2
-
         k = np.ones((2 * self.band_px + 1,) * 2, np.uint8)
         m8 = mask.astype(np.uint8)
         band = (cv2.dilate(m8, k) > 0) & ~(cv2.erode(m8, k, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)

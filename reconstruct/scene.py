@@ -15,6 +15,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.datasets import bop_io
@@ -76,8 +77,6 @@ def background_estimate(rgb: np.ndarray, mask: np.ndarray, ring_px: int = 2, rad
     Args:
         rgb: (H, W, 3) uint8. mask: (H, W) bool.
     """
-    import cv2
-
     grown = cv2.dilate(mask.astype(np.uint8), np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8))
     if not grown.any():
         return rgb.copy()
@@ -117,8 +116,6 @@ def load_scene(scene_dir: str | Path, gt_id: int = 0, max_size: int | None = 320
     Raises:
         InputError: no images, or frames without a pose or a mask (all of them named).
     """
-    import cv2
-
     scene_dir = Path(scene_dir)
     rgb_dir = scene_dir / "rgb"
     files = sorted(rgb_dir.glob("*.png")) + sorted(rgb_dir.glob("*.jpg"))

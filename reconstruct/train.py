@@ -46,6 +46,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -98,10 +99,8 @@ class ReconstructConfig:
     pixel's colour over a depth range, which at oblique views blurs the texture across views."""
     sharpen_last: float = 16.0
     """At the start of the last coarse-to-fine stage the density unit is divided by this (the density
-    itself is unchanged there): like ``density_scale``, but only once the shape has settled. On the
-    synthetic captures (1000 steps) 16 against 1: held-out PSNR +0.45 (blob), +0.65 (box), +0.49
-    (cylinder), +0.15 (mug), +0.28 dB (fuze), dark unchanged, IoU within 0.001 (``density_scale`` 16
-    instead gave blob +1.5 dB but box -2.4 dB: sharp from the start, the hull's excess carves slowly)."""
+    itself is unchanged there): like ``density_scale``, but only once the shape has settled (sharp from
+    the start, the visual hull's excess would carve slowly)."""
     colour_upsample: int = 1
     """The colour grid's voxels are this many times smaller than the density grid's (1: one grid of
     4 channels). A texture can be finer than the geometry needs: 2 lets the colour hold detail at
@@ -142,8 +141,7 @@ class ReconstructConfig:
     pixel_samples: int = 1
     """Rays per pixel (a square number; stratified over the pixel's area, averaged in linear light, as
     the camera integrates light over each pixel; 1: one ray through the pixel centre). Only worth its
-    cost when the colour grid is finer than the pixels: on the synthetic captures (0.9 mm voxels,
-    1.25 mm pixels) 4 rays per pixel fitted about 1 dB worse than 1 (the box filter blurs what the
+    cost when the colour grid is finer than the pixels: otherwise the box filter blurs what the
     trilinear grid can hold)."""
     background: bool = True
     """Composite the rendered object over the surroundings (inpainted from the pixels outside the
@@ -180,13 +178,10 @@ class ReconstructConfig:
     gradient, ``surface_pixel_samples`` rays per pixel, rays from the pixels near the masks (P0 fixed).
     A volume density blends each pixel's colour over a depth range, so the texture is registered across
     views only as well as that blur allows, and its level set (the mesh) sits where the masks put it,
-    a few tenths of a millimetre off the true surface in places (measured on blob: mean |error| 0.25 mm,
-    p90 0.57 mm); baking the colour onto that mesh gives 25.8 dB held-out where the GT mesh gives 30.0.
-    The sharp surface lets the colour loss place the geometry. Measured (benchmarks/reconstruct_quality.py,
-    1000 steps, the last 300 in the surface stage, 25 held-out views, test-time shading fit; 2 threads):
-    masked PSNR blob 29.3, box 30.4, cylinder 29.5, dark 32.5, mug (thin) 28.1, fuze 30.9 dB (density
-    alone: blob 24.4), IoU 0.991-0.995, chamfer 0.16-0.64 % of the diameter; fits 123-166 s. Only the band of the zero set is sampled (about 9 samples per ray:
-    ``GridField.sdf_band_mm``, ``render.SDF_KEEP_BETA``)."""
+    a few tenths of a millimetre off the true surface in places, and colour baked onto that mesh is
+    blurred. The sharp surface lets the colour loss place the geometry (figures:
+    benchmarks/reconstruct_quality.py, RESULTS.md). Only the band of the zero set is sampled
+    (``GridField.sdf_band_mm``, ``render.SDF_KEEP_BETA``)."""
     surface_beta: tuple[float, float] = (0.33, 0.11)
     """NeuS sharpness ``beta`` (the logistic scale of the opacity, mm) at the start and at the end of the
     surface stage (geometric in between), in voxels of the last grid."""
@@ -196,16 +191,14 @@ class ReconstructConfig:
     """Rays per pixel in the surface stage (and in renders of the surface): a sharp surface with a fine
     texture must be integrated over the pixel's area as the camera does."""
     surface_lr: float = 0.044
-    """Adam step of the signed distance in the surface stage, in voxels (decays tenfold over the stage).
-    Cylinder, 300 surface steps: 0.011 / 0.022 / 0.044 voxel gave 27.35 / 29.18 / 29.54 dB held-out (0.011
-    with 600 steps: 29.81): the surface must travel tenths of a millimetre."""
+    """Adam step of the signed distance in the surface stage, in voxels (decays tenfold over the stage):
+    large enough for the surface to travel tenths of a millimetre in the stage's steps."""
     surface_lr_colour: float = 0.3
     """Adam step of the surface stage's colour logits (decays tenfold over the stage)."""
     surface_w_tv_rgb: float = 3e-4
     """Weight of the total-variation prior on the colour logits in the surface stage (``w_tv_rgb`` of the
     density stages is not used there, nor ``w_tv``: the distance is not smoothed). The 2x finer colour
-    grid is not pinned down everywhere by 1.25 mm pixels: on the cylinder (300 surface steps, SDF step
-    0.044 voxel) 29.54 dB held-out with it, 28.87 without."""
+    grid is not pinned down everywhere by pixels coarser than its voxels: the prior fills the gaps."""
     surface_views: int = 36
     """Views (evenly spaced) whose masks calibrate the mesh's surface level (0: fixed alpha 0.25)."""
     seed: int = 0
@@ -365,8 +358,6 @@ class Reconstructor:
 
     def _check_volume(self) -> None:
         """Warn about frames whose mask reaches outside the projection of the sampled volume."""
-        import cv2
-
         sc = self.scene
         W, H = sc.size
         lo, hi = self.field.lo.cpu().numpy().astype(np.float64), self.field.hi.cpu().numpy().astype(np.float64)
@@ -628,8 +619,6 @@ class Reconstructor:
     def _near_mask_pool(self, radius_px: int = 4) -> torch.Tensor:
         """Indices (M,) of the pool's pixels within ``radius_px`` of their view's mask."""
         if getattr(self, "_near_pool", None) is None:
-            import cv2
-
             k = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
             near = np.stack([cv2.dilate(m.astype(np.uint8), k) > 0 for m in self.scene.mask])
             fr, uv = self.pool_frame.cpu().numpy(), self.pool_uv.cpu().numpy().astype(np.int64)

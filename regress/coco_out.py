@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.datasets.coco_rle import bbox_from_binary_mask, binary_mask_to_rle
@@ -26,8 +27,6 @@ def mask_in_image(mask_prob: np.ndarray, crop_from_image: np.ndarray, width: int
         mask_prob: (n, n) probabilities on the output grid. crop_from_image: (2, 3) image px -> grid px
             (OpenCV pixel centres, :func:`nerfpose.regress.functional.crop_affine`). width, height: image px.
     """
-    import cv2
-
     A = np.asarray(crop_from_image, np.float64).reshape(2, 3)
     warped = cv2.warpAffine(np.asarray(mask_prob, np.float32), A, (int(width), int(height)),
                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,

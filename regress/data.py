@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -116,8 +117,6 @@ def warp(image: np.ndarray, A: np.ndarray, size: int, nearest: bool = False) -> 
     For a down-scaling affine the image is first reduced with ``cv2.pyrDown`` until the remaining scale
     is >= 0.5 (pyrDown maps pixel u to u / 2), so that a small crop of a large box does not alias.
     """
-    import cv2
-
     A = np.asarray(A, np.float64).copy()
     im = image
     if not nearest:
@@ -223,8 +222,6 @@ def load_split(root, split: str, obj_id: int, spec: CropSpec, scene_ids: list[in
     ``scene_camera.json`` from the same scene, or from ``images_root`` when ``root``'s scene has no
     ``rgb/`` (see :func:`image_scene_dir`).
     """
-    import cv2
-
     root = Path(root)
     C = spec.ctx_size
     rgbs, masks, nocss, valids, poses, Ks, keys, squares, bgs = [], [], [], [], [], [], [], [], []

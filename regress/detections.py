@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.datasets import bop_io
@@ -93,8 +94,6 @@ def from_bop_json(path) -> Detections:
 def from_masks(scene_dirs: list[Path], mask_dir: str, default_obj_id: int | None = None) -> Detections:
     """Mask-based detector: the largest connected component's box of each mask PNG (timed per image), in
     BOP's ``bbox_visib`` convention (``w = x_max - x_min``)."""
-    import cv2
-
     out: Detections = {}
     for sdir in scene_dirs:
         sid = int(sdir.name)

@@ -76,12 +76,6 @@ def apply_affine(A: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return uv @ np.asarray(A, float)[:, :2].T + np.asarray(A, float)[:, 2]
 
 
-def crop_pixel_grid(size: int) -> np.ndarray:
-    """(size, size, 2) crop pixel coordinates (u, v) of every pixel centre."""
-    v, u = np.mgrid[0:size, 0:size].astype(np.float64)
-    return np.stack([u, v], -1)
-
-
 # --------------------------------------------------------------------------------------------------
 # NOCS mapping
 
@@ -262,24 +256,3 @@ def regression_loss(mask_logit, nocs_pred, mask_gt, nocs_gt, weights: LossWeight
     l_nocs = weights.l1 * l_mse + weights.l2 * l_grad + weights.l3 * l_normal
     loss = weights.w1 * l_mask + weights.w2 * l_nocs
     return {"loss": loss, "mask": l_mask, "mse": l_mse, "grad": l_grad, "normal": l_normal}
-
-
-# --------------------------------------------------------------------------------------------------
-# Metrics (numpy) used by tests and the benchmark
-
-
-def add_error(R_est, t_est, R_gt, t_gt, pts) -> float:
-    """ADD (mm): mean distance of model points ``pts`` (N, 3) mm under the two poses."""
-    pe = pts @ np.asarray(R_est).T + np.asarray(t_est).reshape(3)
-    pg = pts @ np.asarray(R_gt).T + np.asarray(t_gt).reshape(3)
-    return float(np.linalg.norm(pe - pg, axis=1).mean())
-
-
-def adi_error(R_est, t_est, R_gt, t_gt, pts) -> float:
-    """ADD-S / ADI (mm): mean distance to the closest point (for symmetric objects)."""
-    from scipy.spatial import cKDTree
-
-    pe = pts @ np.asarray(R_est).T + np.asarray(t_est).reshape(3)
-    pg = pts @ np.asarray(R_gt).T + np.asarray(t_gt).reshape(3)
-    d, _ = cKDTree(pe).query(pg, k=1)
-    return float(d.mean())

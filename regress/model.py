@@ -102,7 +102,3 @@ class PoseRegressor(nn.Module):
         out = self.head(y).float()
         return out[:, :1], torch.sigmoid(out[:, 1:])
 
-
-def output_size(crop_size: int) -> int:
-    """Side of the network output for a crop of ``crop_size`` px."""
-    return (crop_size + 1) // 2

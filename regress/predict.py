@@ -17,11 +17,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 from nerfpose.datasets import bop_io
 from nerfpose.errors import InputError
+from nerfpose.reconstruct.mask_renderer import MaskRenderer
 from nerfpose.regress.data import CropSpec, center_crop, prepare_context, scene_dirs
 from nerfpose.regress.detections import Detection, from_bop_json, from_masks, from_scene_gt_info
 from nerfpose.regress.functional import crop_affine, crop_K, parse_nocs_mapping
@@ -48,8 +50,6 @@ def make_mask_renderer(kind: str, vertices: np.ndarray, faces: np.ndarray, n_thr
     if kind == "batched":
         return MeshMaskRenderer(vertices, faces, n_threads=n_threads)
     if kind == "reconstruct":
-        from nerfpose.reconstruct.mask_renderer import MaskRenderer
-
         return CallableMaskRenderer(MaskRenderer(vertices, faces, n_threads=n_threads).render_mask)
     raise InputError(f"unknown mask renderer {kind!r} (known: batched, reconstruct)", field="--mask-renderer")
 
@@ -200,8 +200,6 @@ def get_detections(cfg: PredictConfig, sdirs: list[Path]):
 
 
 def _preview(path: Path, rgb: np.ndarray, K: np.ndarray, ests: list, regs: dict[int, Regressor]) -> None:
-    import cv2
-
     from nerfpose.render import MeshRenderer
 
     img = rgb.copy()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from nerfpose.geometry import rotvec_to_R
@@ -92,8 +93,6 @@ def upscaled_K(K: np.ndarray, s: int) -> np.ndarray:
 def signed_distance(mask: np.ndarray) -> np.ndarray:
     """(H, W) bool -> float32 signed distance (px) to the mask's boundary: > 0 outside, < 0 inside,
     +-0.5 at the pixels either side of it (Euclidean, cv2.distanceTransform)."""
-    import cv2
-
     m = mask.astype(np.uint8)
     if not m.any():
         return np.full(mask.shape, 1e3, np.float32)
@@ -178,8 +177,6 @@ class ContourRenderer(MeshMaskRenderer):
         """Contour of the silhouette on the (n s) x (n s) grid of ``upscaled_K(K, s)``.
 
         Returns (pixels (M, 2) fine-grid (u, v), object points (M, 3) mm, fine mask (n s, n s) bool)."""
-        import cv2
-
         T = np.asarray(cam_from_obj, np.float64)
         vs, us = np.mgrid[0:n, 0:n].reshape(2, -1).astype(np.float64)
         coarse = self._occluded(K, T, us, vs).reshape(n, n)
@@ -204,8 +201,6 @@ class ContourRenderer(MeshMaskRenderer):
 
 class _Problem:
     def __init__(self, mask_prob, nocs, K, mapping: NocsMapping, renderer, centre, cfg: RefineConfig):
-        import cv2
-
         self.cfg = cfg
         n = int(mask_prob.shape[0])
         self.n, self.s = n, int(cfg.upscale)

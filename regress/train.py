@@ -1,11 +1,11 @@
 """Training of the mask + NOCS regressor (library layer; the CLI is :mod:`nerfpose.regress.train_cli`).
 
-CPU efficiency (measured on the 2-core development machines, see ../shared/NOTES-deps.md): data are
+CPU efficiency (figures: regress/design.md, benchmarks/train_throughput.py): data are
 prepared once into tensors (:mod:`nerfpose.regress.data`); each step augments a batch in torch and
-runs ResNet34 + decoder with bf16 autocast and channels_last (-27 % per step there); the thread count
+runs ResNet34 + decoder with bf16 autocast and channels_last; the thread count
 defaults to the free cores (``os.cpu_count() - load average``, at least 1), since oversubscribed
-threads ran 10-20x slower. CUDA is used when present (``device="auto"``). ``backbone="resnet18"`` with a
-narrow decoder and ``novel_per_step=0`` (a pre-rendered bank) makes steps about 1.8x cheaper on a CPU;
+threads are many times slower. CUDA is used when present (``device="auto"``). ``backbone="resnet18"`` with a
+narrow decoder and ``novel_per_step=0`` (a pre-rendered bank) makes steps cheaper on a CPU;
 the step itself is :func:`train_step` on a :func:`sample_batch` (regress/design.md, "Throughput").
 
 The learning rate (a short linear warm-up, then a cosine; :func:`lr_at`) and the ramp-in of the
@@ -38,6 +38,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -103,8 +104,8 @@ class TrainConfig:
     """Ramp the grad and normal terms (l2, l3) in linearly over this fraction of the progress (0 = off:
     the paper's loss from the first step). The loss at the end of the ramp is the paper's."""
     nocs_norm: str = "l1"
-    """"l1": absolute NOCS error (default: at equal steps it gave 2.6 mm vs 4.4 mm median NOCS error and
-    45 % vs 12 % ADD-0.1d on the blob, see design.md); "l2": the paper's squared error."""
+    """"l1": absolute NOCS error (default: at equal steps a lower NOCS error and a higher ADD-0.1d than
+    "l2", see design.md); "l2": the paper's squared error."""
     epochs: float | None = None
     """Passes over the real instances (default 100 unless steps / time budget are given)."""
     steps: int | None = None
@@ -114,7 +115,7 @@ class TrainConfig:
     """Fraction of each batch drawn from the rendered pool."""
     novel_pool: int = 512
     novel_per_step: int = 8
-    """Pool entries re-rendered after every step (about 5 ms each at 96 px); 0 = the pool is rendered
+    """Pool entries re-rendered after every step (a mesh render each); 0 = the pool is rendered
     once before training and reused (a pre-rendered bank: no renders in the loop)."""
     novel_max_view_deg: float = 25.0
     device: str = "auto"
@@ -284,8 +285,6 @@ def write_log_csv(path: Path, rows: list[dict]) -> None:
 
 def plot_loss_curve(path: Path, rows: list[dict], width: int = 640, height: int = 360) -> None:
     """Loss (log scale) against step as a PNG, drawn with OpenCV (no plotting library needed)."""
-    import cv2
-
     img = np.full((height, width, 3), 255, np.uint8)
     ml, mr, mt, mb = 60, 20, 20, 40
     cv2.rectangle(img, (ml, mt), (width - mr, height - mb), (0, 0, 0), 1)

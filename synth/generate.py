@@ -24,7 +24,7 @@ distortion, and writes::
         scene_gt.json                   obj_id 1, cam_R_m2c, cam_t_m2c (= cam_from_world @ board_from_obj)
         scene_gt_info.json              as BOP's calc_gt_info (3x canvas for px_count_all)
       test_targets_bop19.json           test images with inst_count = 1 where visib_fract >= 0.1
-      synth_info.json                   board_from_obj (4x4 mm), object, config, seed, NOCS mapping
+      synth_info.json                   board_from_obj (4x4 mm), object (a mesh: file name + SHA-256), config, seed, NOCS mapping
 
 World = board frame (OpenCV's: origin at the top-left of the pattern, x right, y down, z into the
 table); the object stands on it, occupying z in [-height, 0], near the board centre with a seeded yaw.
@@ -46,12 +46,14 @@ very vertices written to ``models/obj_000001.ply`` (float32) and the very poses 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.atomic import atomic_dir
@@ -602,8 +604,6 @@ def _box_inside(K, cam_from_obj, corners, W, H) -> bool:
 
 def _png_bytes(arr: np.ndarray) -> bytes:
     """PNG bytes of an RGB (H, W, 3) or grey (H, W) uint8/uint16 array (deterministic cv2 encoding)."""
-    import cv2
-
     a = np.asarray(arr)
     if a.ndim == 3:
         a = a[..., ::-1]
@@ -618,8 +618,6 @@ def _write(path: Path, data: bytes) -> None:
 
 
 def _motion_blur(img: np.ndarray, length: float, angle: float) -> np.ndarray:
-    import cv2
-
     n = int(np.ceil(length)) | 1
     if n <= 1:
         return img
@@ -638,8 +636,6 @@ def _motion_blur(img: np.ndarray, length: float, angle: float) -> np.ndarray:
 
 def _distortion_maps(K: np.ndarray, dist: np.ndarray, W: int, H: int):
     """Maps (distorted pixel -> pinhole pixel) and the canvas margin (px) the pinhole render needs."""
-    import cv2
-
     uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
@@ -699,8 +695,6 @@ class _Generator:
 
     def render_view(self, split: str, i: int) -> tuple[np.ndarray, np.ndarray, ViewGT, np.ndarray]:
         """-> (pinhole rgb (H, W, 3) uint8, capture frame (H, W, 3) uint8, ViewGT, cam_from_obj (4, 4))."""
-        import cv2
-
         cfg = self.cfg
         poses = self.poses[split]
         cam_from_world = poses[i]
@@ -767,8 +761,6 @@ class _Generator:
 
 def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
     """An RGB uint8 image after JPEG encoding at ``quality`` and decoding (deterministic libjpeg)."""
-    import cv2
-
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:  # pragma: no cover
         raise RuntimeError("cannot encode JPEG")
@@ -784,6 +776,15 @@ def models_info_of(obj: SynthObject) -> bop_io.ModelInfo:
     return bop_io.ModelInfo(diameter=mesh_diameter(obj.vertices), min_xyz=obj.min_xyz, size_xyz=obj.size_xyz,
                             symmetries_discrete=obj.symmetries_discrete,
                             symmetries_continuous=list(obj.symmetries_continuous))
+
+
+def object_source(obj: SynthObject) -> str | dict:
+    """``synth_info.json``'s ``object_source``: ``"procedural"``, or the mesh file by name and SHA-256 of
+    its bytes (``{"mesh": "fuze.obj", "sha256": ...}``; a texture image it names is not hashed), not by
+    its path, so that a dataset moves between machines and still says which mesh made it."""
+    if obj.source == "procedural":
+        return "procedural"
+    return {"mesh": Path(obj.source).name, "sha256": hashlib.sha256(Path(obj.source).read_bytes()).hexdigest()}
 
 
 def make_capture(out_dir: str | Path, cfg: SynthConfig | None = None,
@@ -826,7 +827,7 @@ def make_capture(out_dir: str | Path, cfg: SynthConfig | None = None,
                 _write(scene / "mask_visib" / f"{i:06d}_000000.png", _png_bytes(vg.mask_visib.astype(np.uint8) * 255))
                 _write(scene / "nocs" / f"{i:06d}_000000.png", _png_bytes(vg.nocs))
                 cw = gen.poses[split][i]
-                cams[i] = bop_io.SceneCamera(K=gen.K, depth_scale=cfg.depth_scale, R_w2c=cw[:3, :3], t_w2c=cw[:3, 3])
+                cams[i] = bop_io.SceneCamera(K=gen.K, depth_scale=cfg.depth_scale, R_cam_from_world=cw[:3, :3], t_cam_from_world=cw[:3, 3])
                 gts[i] = [bop_io.GtInstance(OBJ_ID, cam_from_obj[:3, :3], cam_from_obj[:3, 3])]
                 infos[i] = [vg.info]
                 if split == "test" and vg.info.visib_fract >= 0.1:
@@ -841,11 +842,11 @@ def make_capture(out_dir: str | Path, cfg: SynthConfig | None = None,
             "generator": "nerfpose.synth.generate",
             "renderer": cfg.renderer if gen.pbr is None else f"pbr (Mitsuba {gen.pbr.version}, {gen.pbr.variant})",
             "object": gen.obj.name,
-            "object_source": gen.obj.source,
+            "object_source": object_source(gen.obj),
             "obj_id": OBJ_ID,
             "scene_id": SCENE_ID,
             "seed": cfg.seed,
-            "config": cfg.to_dict(),
+            "config": {**cfg.to_dict(), "object": gen.obj.name if gen.obj.source != "procedural" else cfg.object},
             "world": "board frame (OpenCV: origin top-left of the pattern, x right, y down, z into the table), mm",
             "board_from_obj": [[float(x) for x in row] for row in gen.board_from_obj],
             "camera_distance_mm": gen.d0,

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.errors import InputError
@@ -152,10 +153,6 @@ def _grid_faces(nu: int, nv: int, offset: int = 0, wrap_u: bool = False) -> np.n
     d = b + cols
     f = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
     return f + offset
-
-
-def _rot_x180() -> np.ndarray:
-    return np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 def _srgb_palette(hexes: list[str]) -> np.ndarray:
@@ -569,8 +566,6 @@ def procedural_object(name: str) -> SynthObject:
 
 def _texture_image(visual, path: Path, max_size: int = 1024) -> np.ndarray | None:
     """The material's texture as (H, W, 3) float32 sRGB in [0, 1], downsampled to ``max_size``."""
-    import cv2
-
     mat = getattr(visual, "material", None)
     img = getattr(mat, "image", None)
     if img is None:
@@ -586,8 +581,6 @@ def _texture_image(visual, path: Path, max_size: int = 1024) -> np.ndarray | Non
 
 
 def _uv_albedo(tex: np.ndarray, uv: np.ndarray, faces: np.ndarray) -> AlbedoFn:
-    import cv2
-
     h, w = tex.shape[:2]
     uv = np.asarray(uv, np.float64)
 

@@ -47,6 +47,7 @@ import sys
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from nerfpose.capture.board import BoardSpec
@@ -295,8 +296,6 @@ def bake_atlas(vertices: np.ndarray, faces: np.ndarray, albedo, texels_per_mm: f
 
 
 def _noise(rng: np.random.Generator, H: int, W: int, scale: int, blur: float) -> np.ndarray:
-    import cv2
-
     a = rng.normal(size=(H // scale + 2, W // scale + 2)).astype(np.float32)
     a = cv2.GaussianBlur(a, (0, 0), blur)
     a = cv2.resize(a, (W, H), interpolation=cv2.INTER_CUBIC)

@@ -10,8 +10,8 @@ The scene, in the world = board frame (OpenCV's board frame, mm; z points into t
   their projected boxes; pixels where the hit mesh changes (silhouette edges) or whose colour differs
   from a 4-neighbour's by more than ``AA_CONTRAST`` (texture edges, shadow edges) are re-rendered with
   ``AA_SAMPLES`` x ``AA_SAMPLES`` stratified samples and box-filtered, as a camera integrates light over
-  its pixel area (pixel-centre sampling of sharp procedural textures aliases: 20-24 dB PSNR against a
-  16x supersampled render, which no smooth reconstruction could match);
+  its pixel area (pixel-centre sampling of sharp procedural textures aliases, far from a supersampled
+  render, in a way no smooth reconstruction could match);
 * Lambertian shading by one point light plus ambient light, hard shadows of the foreground on the plane.
 
 Pixel convention: OpenCV's (the centre of pixel (i, j) is at image coordinates (i, j)). Board texel
@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from nerfpose.capture.board import BoardSpec, board_image
@@ -63,8 +64,6 @@ class MipTexture:
 
     def __init__(self, image: np.ndarray, px_per_mm: float, origin_px: tuple[float, float], levels: int,
                  pad_value: float | tuple = 1.0):
-        import cv2
-
         img = np.asarray(image, np.float32)
         m = 2 ** (levels - 1)
         H, W = img.shape[:2]
@@ -120,8 +119,6 @@ class MipTexture:
 
 def _remap_image(img: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     """cv2.remap in strips (map widths must stay under SHRT_MAX)."""
-    import cv2
-
     if mx.shape[1] < 32000:
         return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     parts = [cv2.remap(img, mx[:, s:s + 32000], my[:, s:s + 32000], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -144,8 +141,6 @@ def board_texture(spec: BoardSpec) -> tuple[MipTexture, tuple[float, float, floa
 @lru_cache(maxsize=2)
 def table_texture(seed: int = 7) -> MipTexture:
     """A procedural wood-like table texture (linear RGB), TABLE_MM at TABLE_PX_PER_MM."""
-    import cv2
-
     rng = np.random.default_rng(seed)
     W, H = int(TABLE_MM[0] * TABLE_PX_PER_MM), int(TABLE_MM[1] * TABLE_PX_PER_MM)
 

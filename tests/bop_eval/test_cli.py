@@ -222,3 +222,17 @@ def test_check_results_lists_every_problem(synth, csv_text, tmp_path, capsys):
     for ln in (3, 5, 7, 9, 11):
         assert f"{NAME}:{ln}:" in err, (ln, err)
     assert "5 problems found" in err
+
+
+def test_time_mismatch_message_shows_plain_numbers(tmp_path):
+    """A check message reads 'time 1.01 differs from 1.5', not numpy's reprs of them."""
+    from nerfpose.bop_eval.results_check import check_results
+    from nerfpose.datasets.bop_io import load_results_csv
+
+    p = tmp_path / "m_lmo-test.csv"
+    rot = "1 0 0 0 1 0 0 0 1"
+    p.write_text("scene_id,im_id,obj_id,score,R,t,time\n"
+                 f"1,0,1,1.0,{rot},0 0 100,1.5\n1,0,2,1.0,{rot},0 0 100,1.01\n")
+    msgs = [str(e) for e in check_results(load_results_csv(p), str(p)).problems]
+    assert any("time 1.01 differs from 1.5 on line 2" in m for m in msgs), msgs
+    assert not any("np." in m for m in msgs), msgs

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nerfpose.capture.board import BoardSpec, save_board
@@ -32,8 +33,6 @@ class BoardCapture:
 def make_board_capture(root: Path, n: int = 12, width: int = 640, height: int = 480, seed: int = 0,
                        dist=None, spec: BoardSpec | None = None, occlude: bool = False, ext: str = ".png",
                        render_spec: BoardSpec | None = None, noise: float = 1.0) -> BoardCapture:
-    import cv2
-
     spec = spec or BoardSpec()
     render_spec = render_spec or spec
     K = K_from_params(560.0, 562.0, width / 2 - 0.5 + 4.0, height / 2 - 0.5 - 3.0)

@@ -4,20 +4,20 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 from boardcap import make_board_capture
 
 from nerfpose.app.cli import main
 from nerfpose.capture.board import BoardSpec, save_board
 from nerfpose.datasets.bop_io import load_capture_camera, load_scene_camera
-from nerfpose.geometry import rotation_angle_deg
+from nerfpose.metrics import camera_pose_errors
 
 
 def _errors(scene, cap):
     sc = load_scene_camera(scene / "scene_camera.json")
-    rot = [rotation_angle_deg(c.R_w2c, cap.poses[i][:3, :3]) for i, c in sc.items()]
-    tr = [np.linalg.norm(c.t_w2c - cap.poses[i][:3, 3]) for i, c in sc.items()]
-    return sc, np.array(rot), np.array(tr)
+    err = camera_pose_errors({i: c.cam_from_world for i, c in sc.items()}, dict(enumerate(cap.poses)))
+    return sc, err.rot_deg, err.t_mm
 
 
 def test_capture_with_camera_writes_scene(tmp_path):
@@ -58,8 +58,6 @@ def test_calibrate_from_capture(tmp_path):
 
 
 def test_no_board_exits_2_with_reasons(tmp_path, capsys):
-    import cv2
-
     frames = tmp_path / "frames"
     frames.mkdir()
     for i in range(3):
@@ -104,8 +102,6 @@ def test_legacy_mismatch_hint(tmp_path, capsys):
 
 
 def test_video_every_k(tmp_path):
-    import cv2
-
     cap = make_board_capture(tmp_path / "cap", n=6, noise=0.5)
     video = tmp_path / "cap.avi"
     vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))

@@ -23,7 +23,7 @@ def _rel_rot_errors(sc, poses):
     for a in ids:
         for b in ids:
             if a < b:
-                Rr = sc[b].R_w2c @ sc[a].R_w2c.T
+                Rr = sc[b].R_cam_from_world @ sc[a].R_cam_from_world.T
                 Rg = poses[b][:3, :3] @ poses[a][:3, :3].T
                 out.append(rotation_angle_deg(Rr, Rg))
     return np.array(out)
@@ -71,4 +71,4 @@ def test_colmap_unusable_board_then_metric(tmp_path):
                         "--out", str(out3)]) == 0
     sc3 = load_scene_camera(out3 / "scene_camera.json")
     assert set(sc3) == set(sc)
-    assert max(rotation_angle_deg(sc3[i].R_w2c, sc[i].R_w2c) for i in sc) < 1e-3
+    assert max(rotation_angle_deg(sc3[i].R_cam_from_world, sc[i].R_cam_from_world) for i in sc) < 1e-3

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -87,8 +88,6 @@ def test_distortion_is_modelled():
 
 
 def test_blur_measure_orders_sharpness():
-    import cv2
-
     _, ims = _views(1)
     sharp = blur_measure(ims[0])
     assert blur_measure(cv2.GaussianBlur(ims[0], (0, 0), 2.0)) < 0.5 * sharp
@@ -111,8 +110,6 @@ def test_duplicates_and_coverage():
 def test_select_frames_drops_blur_and_uncertain():
     det = BoardDetector(SPEC)
     poses, ims = _views(6, seed=1)
-    import cv2
-
     ims[2] = cv2.GaussianBlur(ims[2], (0, 0), 3.0)
     dets = [estimate_pose(det.detect(im, i, str(i)), det, K, None) for i, im in enumerate(ims)]
     dets[4].rot_std_deg = 2.0

@@ -53,7 +53,7 @@ def test_handheld_capture_keeps_every_frame_accurately(tmp_path):
     gt = load_scene_camera(root / "gt" / "train" / "000001" / "scene_camera.json")
     sc = load_scene_camera(out / "scene_camera.json")
     assert len(sc) == 6
-    rot = np.array([rotation_angle_deg(c.R_w2c, gt[i].R_w2c) for i, c in sc.items()])
+    rot = np.array([rotation_angle_deg(c.R_cam_from_world, gt[i].R_cam_from_world) for i, c in sc.items()])
     assert np.median(rot) <= 0.05 and rot.max() <= 0.5
     rep = json.loads((out / "capture_report.json").read_text())
     assert rep["keep_rule"]["max_rot_err_deg"] == 0.5

@@ -14,7 +14,7 @@ import pytest
 
 from nerfpose.app.cli import main
 from nerfpose.datasets.bop_io import load_scene_camera
-from nerfpose.geometry import rotation_angle_deg
+from nerfpose.metrics import camera_pose_errors
 
 synth = pytest.importorskip("nerfpose.synth.generate")
 
@@ -29,9 +29,8 @@ def capture(tmp_path_factory):
 def _pose_errors(capture, scene):
     gt = load_scene_camera(capture / "gt" / "train" / "000001" / "scene_camera.json")
     sc = load_scene_camera(scene / "scene_camera.json")
-    rot = np.array([rotation_angle_deg(c.R_w2c, gt[i].R_w2c) for i, c in sc.items()])
-    tr = np.array([np.linalg.norm(c.t_w2c - gt[i].t_w2c) for i, c in sc.items()])
-    return rot, tr
+    err = camera_pose_errors({i: c.cam_from_world for i, c in sc.items()}, {i: c.cam_from_world for i, c in gt.items()})
+    return err.rot_deg, err.t_mm
 
 
 def test_board_poses_match_gt(capture, tmp_path):

@@ -19,15 +19,15 @@ def _rot(seed: int) -> np.ndarray:
 
 def test_scene_camera_round_trip(tmp_path):
     K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
-    cams = {3: io.SceneCamera(K=K, depth_scale=0.1, R_w2c=_rot(1), t_w2c=np.array([1.0, -2.0, 500.0])),
+    cams = {3: io.SceneCamera(K=K, depth_scale=0.1, R_cam_from_world=_rot(1), t_cam_from_world=np.array([1.0, -2.0, 500.0])),
             0: io.SceneCamera(K=K)}
     p = tmp_path / "scene_camera.json"
     io.save_scene_camera(p, cams)
     back = io.load_scene_camera(p)
     assert list(back) == [0, 3]
-    assert back[0].R_w2c is None and back[0].cam_from_world is None
+    assert back[0].R_cam_from_world is None and back[0].cam_from_world is None
     np.testing.assert_array_equal(back[3].K, K)
-    np.testing.assert_array_equal(back[3].R_w2c, cams[3].R_w2c)
+    np.testing.assert_array_equal(back[3].R_cam_from_world, cams[3].R_cam_from_world)
     assert back[3].depth_scale == 0.1
     assert back[3].cam_from_world.shape == (4, 4)
 

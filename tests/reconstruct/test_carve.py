@@ -16,6 +16,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scenegen import make_scene  # noqa: E402
 
+from nerfpose.metrics import mask_iou  # noqa: E402
 from nerfpose.reconstruct import export  # noqa: E402
 from nerfpose.reconstruct.render import render_image  # noqa: E402
 from nerfpose.reconstruct.scene import load_scene  # noqa: E402
@@ -75,7 +76,7 @@ def test_fit_opens_the_cavity_the_visual_hull_fills(cup):
     ious = []
     for i in range(0, len(sc.im_ids), 4):
         m = render_image(rec.field, sc.K[i], sc.cam_from_world[i] @ bfn, 160, 120, rec.s, rgb=False)["mask"] > 0.5
-        ious.append((m & sc.mask[i]).sum() / (m | sc.mask[i]).sum())
+        ious.append(mask_iou(m, sc.mask[i]))
     assert min(ious) > 0.93, ious
 
 

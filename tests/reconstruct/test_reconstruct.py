@@ -18,6 +18,7 @@ from scenegen import hemisphere_cams, make_scene, write_scene  # noqa: E402
 
 from nerfpose.app.cli import main  # noqa: E402
 from nerfpose.errors import InputError  # noqa: E402
+from nerfpose.metrics import mask_iou  # noqa: E402
 from nerfpose.reconstruct import export  # noqa: E402
 from nerfpose.reconstruct.frame import canonical_frame  # noqa: E402
 from nerfpose.reconstruct.mask_renderer import MaskRenderer  # noqa: E402
@@ -68,9 +69,9 @@ def test_tiny_surface_stage(tiny_surface):
     for i in range(len(held.im_ids)):
         img = render_image(rec.field, held.K[i], held.cam_from_world[i] @ bfn, 160, 120, rec.s, rgb=False)
         m, g = img["mask"] > 0.5, held.mask[i]
-        ious.append((m & g).sum() / (m | g).sum())
+        ious.append(mask_iou(m, g))
         mm = mr.render_mask(held.K[i], held.cam_from_world[i] @ bfn @ np.linalg.inv(model.obj_from_nerf), (160, 120))
-        ious_mr.append((mm & m).sum() / (mm | m).sum())
+        ious_mr.append(mask_iou(mm, m))
     assert min(ious) > 0.95, ious
     assert min(ious_mr) >= 0.98, ious_mr
 
@@ -82,7 +83,7 @@ def test_tiny_reconstruction_iou(tiny):
     for i in range(len(held.im_ids)):
         img = render_image(rec.field, held.K[i], held.cam_from_world[i] @ bfn, 160, 120, rec.s)
         m, g = img["mask"] > 0.5, held.mask[i]
-        ious.append((m & g).sum() / (m | g).sum())
+        ious.append(mask_iou(m, g))
     assert min(ious) > 0.95, ious
     # P0 stays consistent with the box centres (the centre term): origin projects within ~3 px.
     assert float(rec.centre_error().detach().mean() * 176) < 3.0
@@ -103,7 +104,7 @@ def test_mask_renderer_matches_volume(tiny):
         vol = out["mask"] > 0.5
         for name, r in (("mesh", mesh_only), ("hybrid", hybrid)):
             m = r.render_mask(held.K[i], cam_from_obj, (160, 120))
-            ious[name].append((m & vol).sum() / (m | vol).sum())
+            ious[name].append(mask_iou(m, vol))
         # The numpy opacity is the renderer's (without its 1e-3 transmittance cut-off).
         vv, uu = np.nonzero(vol ^ (out["mask"] > 0.05))
         if len(vv):
@@ -388,7 +389,7 @@ def test_cli_end_to_end_and_refuses_to_overwrite_gt(tmp_path):
     vol = render_image(field_from_weights(sd), sc.K[3], cam_from_nerf, 96, 72, float(sd["s"]), rgb=False)["mask"] > 0.5
     m = mr.render_mask(sc.K[3], cam_from_nerf @ np.linalg.inv(np.array(frames["obj_from_nerf"])), (96, 72))
     # (3 mm voxels here: marching cubes' edge interpolation and the trilinear zero set differ a little)
-    assert vol.sum() > 100 and (m & vol).sum() / (m | vol).sum() > 0.98
+    assert vol.sum() > 100 and mask_iou(m, vol) > 0.98
     with pytest.raises(InputError):
         MaskRenderer.from_reconstruction(tmp_path / "nowhere")
     # A second run over its own outputs is allowed.

@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 
 from nerfpose.datasets.coco_rle import rle_decode
+from nerfpose.metrics import mask_iou
 from nerfpose.regress.coco_out import coco_entry, coco_filename, mask_in_image
 from nerfpose.regress.functional import crop_affine
 
@@ -29,8 +30,7 @@ def test_mask_back_in_image_from_a_coarser_grid():
     A = crop_affine(70.0, 50.0, 80, 40)  # 2 image px per crop px
     grid = cv2.warpAffine(m.astype(np.float32), A, (40, 40), flags=cv2.INTER_AREA)
     back = mask_in_image(grid, A, 160, 120, 0.5)
-    iou = (back & m).sum() / (back | m).sum()
-    assert iou > 0.93 and not back[:, :30].any()
+    assert mask_iou(back, m) > 0.93 and not back[:, :30].any()
 
 
 def test_coco_entry():

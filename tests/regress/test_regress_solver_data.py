@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from nerfpose.datasets import bop_io
+from nerfpose.metrics import add_error
 from nerfpose.regress.data import AugmentConfig, CropSpec, center_crop, load_split, make_batch
-from nerfpose.regress.functional import NocsMapping, add_error, crop_affine, crop_K
+from nerfpose.regress.functional import NocsMapping, crop_affine, crop_K
 from nerfpose.regress.novel_views import NovelViewRenderer
 from nerfpose.regress.solver import (
     CallableMaskRenderer,

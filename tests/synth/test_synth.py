@@ -43,11 +43,11 @@ def _load_scene(scene: Path):
     return cams, gts, infos
 
 
-def _plane_depth(K, R_w2c, t_w2c, W, H):
+def _plane_depth(K, R_cam_from_world, t_cam_from_world, W, H):
     """Independent ray / board-plane (z = 0) depth: Z of the hit, 0 where the ray goes up."""
-    C = -R_w2c.T @ t_w2c
+    C = -R_cam_from_world.T @ t_cam_from_world
     uu, vv = np.meshgrid(np.arange(W), np.arange(H))
-    d = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu, float)], -1) @ R_w2c
+    d = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu, float)], -1) @ R_cam_from_world
     with np.errstate(divide="ignore", invalid="ignore"):
         z = -C[2] / d[..., 2]
     return np.where(np.isfinite(z) & (z > 0), z, 0.0), C[:2] + z[..., None] * d[..., :2]
@@ -119,7 +119,7 @@ def test_mask_depth_nocs_visib_consistent(cap, split):
         d_obj = out.full("depth")
         assert np.abs(depth[visib] - d_obj[visib]).max() <= c.depth_scale / 2 + 1e-3
         # ... and the board/table plane elsewhere (train: nothing else in the scene)
-        zp, xy = _plane_depth(c.K, c.R_w2c, c.t_w2c, W, H)
+        zp, xy = _plane_depth(c.K, c.R_cam_from_world, c.t_cam_from_world, W, H)
         if split == "train":
             assert np.array_equal(visib, mask)
             table = (np.abs(xy[..., 0] - 140) < 440) & (np.abs(xy[..., 1] - 100) < 340) & ~mask
@@ -181,7 +181,7 @@ def _corner_errors(det, P, image, cam, K=None, dist=None):
     if dist is not None:  # a distorted frame: undistort the detections into the pinhole geometry
         corners = cv2.undistortPoints(corners.reshape(-1, 1, 2), K, dist, P=K,
                                       criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)).reshape(-1, 2)
-    uv = project_points(cam.K, cam.R_w2c, cam.t_w2c, P[ids])
+    uv = project_points(cam.K, cam.R_cam_from_world, cam.t_cam_from_world, P[ids])
     return np.linalg.norm(corners - uv, axis=1)
 
 
@@ -458,3 +458,20 @@ def test_motion_blur_smooths_the_capture_frames(tmp_path):
     # the ground truth does not move with the blur
     for sub in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"):
         assert (sharp.train_scene / sub).read_bytes() == (blurred.train_scene / sub).read_bytes()
+
+
+def test_synth_info_records_a_mesh_by_name_and_hash(tmp_path):
+    """synth_info.json names a mesh by file name and SHA-256, not by its path (a dataset moves between
+    machines)."""
+    import hashlib
+    from types import SimpleNamespace
+
+    from nerfpose.synth.generate import object_source
+
+    mesh = tmp_path / "some" / "where" / "fuze.obj"
+    mesh.parent.mkdir(parents=True)
+    mesh.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    src = object_source(SimpleNamespace(source=str(mesh)))
+    assert src == {"mesh": "fuze.obj", "sha256": hashlib.sha256(mesh.read_bytes()).hexdigest()}
+    assert str(tmp_path) not in json.dumps(src)
+    assert object_source(SimpleNamespace(source="procedural")) == "procedural"

@@ -75,7 +75,7 @@ def test_board_corners_and_capture_poses(tmp_path):
         grey = cv2.imread(str(res.frames[i]), cv2.IMREAD_GRAYSCALE)
         corners, ids, _, _ = det.detectBoard(grey)
         if ids is not None and len(ids) >= 4:
-            uv = project_points(c.K, c.R_w2c, c.t_w2c, P[np.asarray(ids).ravel()])
+            uv = project_points(c.K, c.R_cam_from_world, c.t_cam_from_world, P[np.asarray(ids).ravel()])
             errs.append(np.linalg.norm(np.asarray(corners).reshape(-1, 2) - uv, axis=1))
     assert len(errs) == 4
     e = np.concatenate(errs)
@@ -86,8 +86,8 @@ def test_board_corners_and_capture_poses(tmp_path):
                  str(cap / "camera.json"), "--out", str(out)]) == 0
     sc = bop_io.load_scene_camera(out / "scene_camera.json")
     assert len(sc) >= 3
-    rot = np.array([rotation_angle_deg(c.R_w2c, cams[i].R_w2c) for i, c in sc.items()])
-    tr = np.array([np.linalg.norm(c.t_w2c - cams[i].t_w2c) for i, c in sc.items()])
+    rot = np.array([rotation_angle_deg(c.R_cam_from_world, cams[i].R_cam_from_world) for i, c in sc.items()])
+    tr = np.array([np.linalg.norm(c.t_cam_from_world - cams[i].t_cam_from_world) for i, c in sc.items()])
     assert np.median(rot) <= 0.1 and np.median(tr) <= 0.5 and rot.max() <= 0.5, (rot, tr)
 
 

@@ -37,10 +37,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+import guard
 import numpy as np
 
 from nerfpose.capture.board import load_board, save_board
@@ -48,15 +50,18 @@ from nerfpose.capture.colmap import umeyama
 from nerfpose.capture.run import CaptureConfig, run_capture
 from nerfpose.datasets.bop_io import load_scene_camera
 from nerfpose.geometry import invert_T, rotation_angle_deg
+from nerfpose.metrics import camera_pose_errors
 from nerfpose.synth.generate import SynthConfig, make_capture
 
 
 def pose_errors(scene: Path, gt_scene: Path) -> tuple[np.ndarray, np.ndarray, int]:
+    """Rotation (deg) and ``cam_from_world`` translation (mm) errors (N,) of the scene's cameras against
+    the GT scene's (:func:`nerfpose.metrics.camera_pose_errors`), and the number of GT frames."""
     gt = load_scene_camera(gt_scene / "scene_camera.json")
     sc = load_scene_camera(scene / "scene_camera.json")
-    rot = np.array([rotation_angle_deg(c.R_w2c, gt[i].R_w2c) for i, c in sc.items()])
-    tr = np.array([np.linalg.norm(c.t_w2c - gt[i].t_w2c) for i, c in sc.items()])
-    return rot, tr, len(gt)
+    err = camera_pose_errors({i: c.cam_from_world for i, c in sc.items()},
+                             {i: c.cam_from_world for i, c in gt.items()})
+    return err.rot_deg, err.t_mm, len(gt)
 
 
 def colmap_figures(root: Path, work: Path) -> None:
@@ -78,9 +83,9 @@ def colmap_figures(root: Path, work: Path) -> None:
         c = np.stack([invert_T(sc[i].cam_from_world)[:3, 3] for i in ids])
         g = np.stack([invert_T(gt[i].cam_from_world)[:3, 3] for i in ids])
         s, R, t = umeyama(c, g)
-        rel = [rotation_angle_deg(sc[b].R_w2c @ sc[a].R_w2c.T, gt[b].R_w2c @ gt[a].R_w2c.T)
+        rel = [rotation_angle_deg(sc[b].R_cam_from_world @ sc[a].R_cam_from_world.T, gt[b].R_cam_from_world @ gt[a].R_cam_from_world.T)
                for a in ids for b in ids if a < b]
-        absr = [rotation_angle_deg(sc[i].R_w2c @ R.T, gt[i].R_w2c) for i in ids]
+        absr = [rotation_angle_deg(sc[i].R_cam_from_world @ R.T, gt[i].R_cam_from_world) for i in ids]
         dc = np.linalg.norm(c[:, None] - c[None], axis=-1)
         dg = np.linalg.norm(g[:, None] - g[None], axis=-1)
         iu = np.triu_indices(len(ids), 1)
@@ -118,7 +123,7 @@ def board_in_view(gt_scene: Path, cap: Path) -> dict[int, bool]:
     outline = np.array([[0, 0, 0], [bw, 0, 0], [bw, bh, 0], [0, bh, 0.0]])
     out = {}
     for i, c in load_scene_camera(gt_scene / "scene_camera.json").items():
-        q = (outline @ c.R_w2c.T + c.t_w2c) @ K.T
+        q = (outline @ c.R_cam_from_world.T + c.t_cam_from_world) @ K.T
         uv = q[:, :2] / q[:, 2:]
         out[i] = bool(uv.min() >= 0 and uv[:, 0].max() <= W - 1 and uv[:, 1].max() <= H - 1)
     return out
@@ -190,7 +195,7 @@ def preset_figures(work: Path, renderer: str = "basic", captures: list[str] | No
         # the keep rule's prediction against the truth: measured error / predicted RMS error
         gt = load_scene_camera(gts / "scene_camera.json")
         pred = {f["index"]: f["rot_std_deg"] for f in fr if f["kept"] and f["rot_std_deg"]}
-        ratio = np.array([rotation_angle_deg(sc[i].R_w2c, gt[i].R_w2c) / pred[i] for i in sc if i in pred])
+        ratio = np.array([rotation_angle_deg(sc[i].R_cam_from_world, gt[i].R_cam_from_world) / pred[i] for i in sc if i in pred])
         agg[split].append((rot, tr, n_in, kept_in, ratio))
         rows.append(f"| {split} | {name} s{seed} | {traj} | {W}x{H} | {kept_in}/{n_in} | {len(rot)}/{n} | "
                     f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | "
@@ -242,7 +247,13 @@ def calib_errors(K: np.ndarray, Kg: np.ndarray) -> tuple[float, float, np.ndarra
     return fe, float(np.abs(d).max()), d
 
 
-def main() -> None:
+#: the figures ``--guard`` checks (the known-intrinsics poses and the self-calibration), tolerance absolute
+GUARDED = {"known/rot_deg_median": guard.Limit(0.01, "lower"), "known/rot_deg_max": guard.Limit(0.1, "lower"),
+           "known/t_mm_median": guard.Limit(0.05, "lower"), "calib/focal_err_pct_max": guard.Limit(0.1, "lower"),
+           "calib/pp_err_px_max": guard.Limit(0.5, "lower")}
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--objects", nargs="+", default=["blob", "box", "cylinder"])
@@ -256,12 +267,13 @@ def main() -> None:
                     help="--presets: object:seed:trajectory:WxH[:frames] each (pbr default: PBR_HELD_OUT)")
     ap.add_argument("--preset-frames", type=int, default=None, help="--presets: frames per capture")
     ap.add_argument("--synth-only", action="store_true", help="--presets: only synthesise the captures")
+    guard.add_arguments(ap)
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="capture_bench_"))
     work.mkdir(parents=True, exist_ok=True)
     if args.presets:
         preset_figures(work, args.renderer, args.captures, args.preset_frames, args.synth_only)
-        return
+        return 0
     all_rot, all_tr, worst = [], [], 0.0
     f_err, pp_err, rows = [], [], []
     hdr = (f"{'object':9s} {'seed':>4s} {'dist':>4s} {'kept':>7s} | {'rot med':>8s} {'rot max':>8s} {'tr med':>7s} "
@@ -313,7 +325,11 @@ def main() -> None:
                                            seed=args.seeds[0]))
         colmap_figures(root, root)
     print(f"work folder: {work}")
+    figures = {"known/rot_deg_median": float(np.median(r)), "known/rot_deg_max": worst,
+               "known/t_mm_median": float(np.median(t)), "calib/focal_err_pct_max": max(f_err),
+               "calib/pp_err_px_max": max(pp_err)}
+    return guard.finish(args, "capture_accuracy", figures, GUARDED)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

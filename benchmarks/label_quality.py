@@ -27,9 +27,13 @@ import os
 import time
 from pathlib import Path
 
+import cv2
+import guard
 import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from nerfpose.metrics import box_edge_errors, mask_iou  # noqa: E402
 
 
 def image_size(text: str) -> tuple[int, int]:
@@ -58,19 +62,15 @@ def synth_capture(obj: str, seed: int, frames: int, size: tuple[int, int], work:
 
 
 def box_edges(m: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """Signed error (4,) of the box's edges (left, top, right, bottom: ``x``, ``y``, ``x + w``, ``y + h``
-    of the BOP box) of mask ``m`` against ``gt``, px; + = the mask reaches right of / below the GT edge."""
-    from nerfpose.labeling.scene import mask_box
-
-    (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
-    return np.array([x - gx, y - gy, x + w - gx - gw, y + h - gy - gh], float)
+    """Signed error (4,) px of the box's edges of mask ``m`` against ``gt``
+    (:func:`nerfpose.metrics.box_edge_errors`); + = the mask reaches right of / below the GT edge."""
+    return box_edge_errors(m, gt)
 
 
 def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Path, refine: str,
               keep: bool = False, work_width: int | None = 640) -> dict:
     from nerfpose.datasets.bop_io import load_mask
     from nerfpose.labeling.board_method import BoardConfig, label_board
-    from nerfpose.labeling.hull import mask_iou
 
     cap, scene_dir, scene, cams, spec = synth_capture(obj, seed, frames, size, work)
     ids = scene.im_ids
@@ -99,10 +99,7 @@ def synth_row(obj: str, seed: int, frames: int, size: tuple[int, int], work: Pat
 
 
 def dtu_rows(data: Path) -> list[dict]:
-    import cv2
-
     from nerfpose.labeling.grabcut import grabcut_box
-    from nerfpose.labeling.hull import mask_iou
     from nerfpose.labeling.idr import load_idr_cameras
     from nerfpose.labeling.multiview import multiview_refine
     from nerfpose.labeling.scene import mask_box
@@ -139,7 +136,9 @@ def main() -> None:
     ap.add_argument("--keep", action="store_true",
                     help="keep each capture's masks (board_masks_<refine>.npz beside it, under --work)")
     ap.add_argument("--no-synth", action="store_true")
+    guard.add_arguments(ap)
     args = ap.parse_args()
+    figures, limits = {}, {"iou_median": guard.Limit(0.005, "higher"), "box_max": guard.Limit(2.0, "lower")}
     size = args.size
     args.work.mkdir(parents=True, exist_ok=True)
     if not args.no_synth:
@@ -153,6 +152,7 @@ def main() -> None:
                 r = synth_row(obj, seed, args.frames, size, args.work, args.refine, args.keep, args.work_width or None)
                 allv.append(r["ious"])
                 allb.append(r["boxerr"])
+                figures.update({f"{obj}_s{seed}/iou_median": r["median"], f"{obj}_s{seed}/box_max": r["box_max"]})
                 print(f"{obj:9s} {seed:4d} {r['median']:7.4f} {r['p5']:7.4f} {r['min']:7.4f} {r['box_med']:7.1f} "
                       f"{r['box_p95']:7.1f} {r['box_max']:7.1f} {r['box_le2']:6.2f} {r['flagged']:4d} {r['s_per_frame']:7.2f}  "
                       f"{r['box_worst']}",
@@ -166,6 +166,7 @@ def main() -> None:
         for r in dtu_rows(data):
             print(f"{r['method']:32s} median {r['median']:.4f} min {r['min']:.4f}  {r['s_per_frame']:.2f} s/frame  "
                   f"{np.round(r['ious'], 3).tolist()}")
+    raise SystemExit(guard.finish(args, "label_quality", figures, {k: limits[k.split("/")[1]] for k in figures}))
 
 
 if __name__ == "__main__":

@@ -96,7 +96,7 @@ def main() -> None:
 
     from nerfpose.datasets.bop_io import load_mask
     from nerfpose.labeling.board_method import BoardConfig, label_board
-    from nerfpose.labeling.hull import mask_iou
+    from nerfpose.metrics import mask_iou
 
     size = args.size
     args.work.mkdir(parents=True, exist_ok=True)

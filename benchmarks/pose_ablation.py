@@ -33,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
+import guard
 import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -90,7 +92,7 @@ def metrics(rows: dict, gt_root: Path, obj_id: int) -> dict:
     """rows: {(scene, im): (R, t)} best estimate per target image. ADD(-S)-0.1d, 2 cm, 2 deg."""
     from nerfpose.datasets import bop_io
     from nerfpose.geometry import rotation_angle_deg
-    from nerfpose.regress.functional import add_error, adi_error
+    from nerfpose.metrics import add_error, adi_error
 
     gts, _, _, targets = load_gt(gt_root)
     mesh = bop_io.load_ply(gt_root / "models" / f"obj_{obj_id:06d}.ply")
@@ -118,8 +120,6 @@ def metrics(rows: dict, gt_root: Path, obj_id: int) -> dict:
 
 def gt_input_check(gt_root: Path, obj_id: int, solvers: list[str]) -> list[dict]:
     """Solvers on GT mask_visib + GT NOCS crops of the test split."""
-    import cv2
-
     from nerfpose.datasets import bop_io
     from nerfpose.regress.data import CropSpec, find_nocs_mapping, warp
     from nerfpose.regress.functional import crop_affine, crop_K, decode_nocs_png, square_box
@@ -187,6 +187,11 @@ def aligned_csv(src: Path, dst: Path, T_canon_from_gt: np.ndarray) -> dict:
     return best
 
 
+#: the figures ``--guard`` checks per solver on GT inputs, with their tolerance (absolute)
+GUARDED = {"ADD-0.1d": guard.Limit(0.02, "higher"), "2deg": guard.Limit(0.05, "higher"),
+           "median_ADD_mm": guard.Limit(0.2, "lower")}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, help="synthetic capture folder (DATA/gt is the BOP root)")
@@ -211,6 +216,7 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: TrainConfig's)")
     p.add_argument("--nocs-loss", choices=("l2", "l1"), default=None, help="default: TrainConfig's")
     p.add_argument("--pretrained", default=None)
+    guard.add_arguments(p)
     args = p.parse_args(argv)
 
     from nerfpose.regress.predict import PredictConfig, predict
@@ -263,7 +269,11 @@ def main(argv=None) -> int:
     for r in results:
         print("  ".join(f"{(f'{r[c]:.3f}' if isinstance(r.get(c), float) else str(r.get(c, '-'))):>14}" for c in cols))
     (out / "ablation.json").write_text(json.dumps({"args": vars(args), "results": results}, indent=2) + "\n")
-    return 0
+    # Guarded: the solvers on GT inputs (deterministic); the trained rows depend on a wall-time budget.
+    gt_rows = [r for r in results if r["run"] == "GT inputs"]
+    figures = {f"gt_inputs/{r['solver']}/{k}": r[k] for r in gt_rows for k in GUARDED}
+    return guard.finish(args, "pose_ablation", figures,
+                        {f"gt_inputs/{r['solver']}/{k}": lim for r in gt_rows for k, lim in GUARDED.items()})
 
 
 if __name__ == "__main__":

@@ -40,11 +40,14 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import cv2  # noqa: E402
+import guard  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from nerfpose.datasets import bop_io  # noqa: E402
 from nerfpose.geometry import project_to_rotation, rotation_angle_deg  # noqa: E402
+from nerfpose.metrics import mask_iou  # noqa: E402
 from nerfpose.reconstruct import export  # noqa: E402
 from nerfpose.reconstruct.render import render_image  # noqa: E402
 from nerfpose.reconstruct.run import reconstruct  # noqa: E402
@@ -82,8 +85,6 @@ def heldout_metrics(rec, board_from_nerf: np.ndarray, scene, use_rgb: bool = Tru
     (silhouette pixels blend object and board in the images). Renders use the fit's pixel model:
     ``cfg.pixel_samples`` rays per pixel and, with ``cfg.background``, the object composited over the
     surroundings inpainted from the view's own pixels outside its mask (never from inside it)."""
-    import cv2
-
     from nerfpose.reconstruct.render import fit_view_shading
     from nerfpose.reconstruct.scene import background_estimate
 
@@ -98,7 +99,7 @@ def heldout_metrics(rec, board_from_nerf: np.ndarray, scene, use_rgb: bool = Tru
         img = render_image(rec.field, scene.K[i], cam_from_nerf, W, H, rec.s, shading=rec.shading(), rgb=use_rgb,
                            **kw)
         m, g = img["mask"] > 0.5, scene.mask[i]
-        out["iou"].append((m & g).sum() / max(1, (m | g).sum()))
+        out["iou"].append(mask_iou(m, g))
         if not use_rgb:
             continue
         gt = scene.rgb[i] / 255.0
@@ -366,19 +367,21 @@ def alignment(pseudo: dict, gt: dict) -> tuple[np.ndarray, float, float]:
 
 def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str = "hemisphere",
                cfg_over: dict | None = None, curve_every: int = 0, tag: str = "", log=print,
-               elevation: tuple[float, float] | None = None, split: bool = False) -> dict:
+               elevation: tuple[float, float] | None = None, split: bool = False, frames: int = 125,
+               size: tuple[int, int] = (320, 240)) -> dict:
     from nerfpose.synth.generate import SynthConfig, make_capture
 
     name = Path(obj).stem if obj not in KNOWN else obj
     el = "" if elevation is None else f"_e{elevation[0]:g}-{elevation[1]:g}"
-    cap = work / f"{name}_{trajectory}{el}_{seed}"
+    cap = work / (f"{name}_{trajectory}{el}_{seed}" + ("" if (frames, size) == (125, (320, 240)) else
+                                                        f"_f{frames}_{size[0]}x{size[1]}"))
     if not (cap / "gt" / "synth_info.json").is_file():
         units = MESH_UNITS.get(name, "mm") if obj not in KNOWN else "mm"
-        make_capture(cap, SynthConfig(object=obj, mesh_units=units, frames=125, test_frames=20,
-                                      trajectory=trajectory, width=320, height=240, seed=seed,
+        make_capture(cap, SynthConfig(object=obj, mesh_units=units, frames=frames, test_frames=20,
+                                      trajectory=trajectory, width=size[0], height=size[1], seed=seed,
                                       elevation_deg=elevation))
     scene_dir = cap / "gt" / "train" / "000001"
-    ids = list(range(125))
+    ids = list(range(frames))
     train_ids = [i for i in ids if i % 5]
     held = load_scene(scene_dir, im_ids=[i for i in ids if i % 5 == 0])
     test = load_scene(cap / "gt" / "test" / "000001")
@@ -458,7 +461,7 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
             t = time.perf_counter()
             mm = mr.render_mask(K2, cfo, (160, 120))
             mr_ms.append(1000 * (time.perf_counter() - t))
-            mr_iou.append((mm & vol).sum() / max(1, (mm | vol).sum()))
+            mr_iou.append(mask_iou(mm, vol))
         mr_stats[kind] = {"ms_median": float(np.median(mr_ms)), "iou_min": float(min(mr_iou)),
                           "iou_mean": float(np.mean(mr_iou))}
         log(f"  mask renderer ({kind}) 160x120: median {np.median(mr_ms):.2f} ms, IoU vs volume min "
@@ -497,8 +500,6 @@ def lego_scene(src: Path, dst: Path, size: int = 200, mm_per_unit: float = 100.0
     = mask; rgb composited on black. Returns the image ids."""
     import json
 
-    import cv2
-
     meta = json.loads((src / "transforms_train.json").read_text())
     f = 0.5 * size / np.tan(0.5 * meta["camera_angle_x"])
     K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
@@ -517,7 +518,7 @@ def lego_scene(src: Path, dst: Path, size: int = 200, mm_per_unit: float = 100.0
         bop_io.save_png(dst / "rgb" / f"{i:06d}.png", rgb)
         bop_io.save_png(dst / "alpha" / f"{i:06d}.png", im[..., 3])
         bop_io.save_mask(dst / "mask_visib" / f"{i:06d}_000000.png", m)
-        cams[i] = bop_io.SceneCamera(K=K, R_w2c=cam_from_board[:3, :3], t_w2c=cam_from_board[:3, 3])
+        cams[i] = bop_io.SceneCamera(K=K, R_cam_from_world=cam_from_board[:3, :3], t_cam_from_world=cam_from_board[:3, 3])
         box = bop_io.mask_bbox(m)
         info[i] = [bop_io.GtInfo(box, box, int(m.sum()), int(m.sum()), int(m.sum()), 1.0)]
     bop_io.save_scene_camera(dst / "scene_camera.json", cams)
@@ -564,7 +565,7 @@ def run_lego(work: Path, iters: int = LEGO_ITERS, cfg_over: dict | None = None) 
         g = held.mask[i]
         masked.append(psnr(img["rgb"][g], held.rgb[i][g] / 255.0))
         m = img["mask"] > 0.5
-        ious.append((m & g).sum() / (m | g).sum())
+        ious.append(mask_iou(m, g))
     print(f"lego 200x200, {len(train_ids)} train / {len(held_ids)} held-out views, {iters} its: "
           f"PSNR (white bg) {np.mean(full):.2f} dB, masked PSNR {np.mean(masked):.2f} dB, IoU {np.mean(ious):.4f}, "
           f"fit {res.timings['fit_s']:.0f} s, total {res.timings['total_s']:.0f} s", flush=True)
@@ -654,6 +655,11 @@ def evaluate_only(items: list, record_name: str | None) -> int:
     return 0
 
 
+#: the figures ``--guard`` checks per object row, with their tolerance (absolute) and better direction
+GUARDED = {"iou_heldout": guard.Limit(0.01, "higher"), "iou_test": guard.Limit(0.01, "higher"),
+           "psnr_interp": guard.Limit(0.5, "higher"), "chamfer_surface_pct": guard.Limit(0.3, "lower")}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--objects", nargs="*", default=["blob", "box", "cylinder", "dark", "thin", "fuze"],
@@ -684,7 +690,11 @@ def main(argv=None) -> int:
                          "here), labelled LABEL (e.g. its settings); repeatable; no fit is run")
     ap.add_argument("--record", default=None, help="write the final tables into benchmarks/RESULTS.md under "
                     "this section name")
+    ap.add_argument("--frames", type=int, default=125, help="capture frames (every 5th held out; default 125)")
+    ap.add_argument("--size", default="320x240", help="capture image size WxH (default 320x240)")
+    guard.add_arguments(ap)
     args = ap.parse_args(argv)
+    size = tuple(int(x) for x in args.size.split("x"))
     if args.concave:
         if "--objects" not in (argv or sys.argv):
             args.objects = list(CONCAVE)
@@ -708,7 +718,8 @@ def main(argv=None) -> int:
     objects = [o for o in objects if o not in missing]
     for obj, seed in [(o, sd) for o in objects for sd in args.seeds]:
         r = run_object(obj, work, args.iters, seed=seed, curve_every=args.curve_every, cfg_over=over,
-                       elevation=elevation, split=args.split or Path(obj).stem in CONCAVE)
+                       elevation=elevation, split=args.split or Path(obj).stem in CONCAVE, frames=args.frames,
+                       size=size)
         rows.append(r)
         print(HEADER)
         print(fmt_row(r), flush=True)
@@ -765,7 +776,9 @@ def main(argv=None) -> int:
         if split_rows:
             body += "\n" + CONCAVE_NOTE + "\n\n" + CONCAVE_HEADER + "\n" + "\n".join(fmt_concave(r) for r in split_rows) + "\n"
         record(args.record, body)
-    return 0
+    figures = {f"{r['object']}/{k}": r[k] for r in rows for k in GUARDED}
+    return guard.finish(args, "reconstruct_quality", figures,
+                        {f"{r['object']}/{k}": lim for r in rows for k, lim in GUARDED.items()})
 
 
 if __name__ == "__main__":

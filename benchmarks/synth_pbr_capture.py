@@ -58,8 +58,8 @@ def main() -> None:
                                       camera=root / "capture" / "camera.json", workers=1))
             gt = load_scene_camera(root / "gt" / "train" / "000001" / "scene_camera.json")
             sc = load_scene_camera(out / "scene_camera.json")
-            rot = np.array([rotation_angle_deg(c.R_w2c, gt[i].R_w2c) for i, c in sc.items()])
-            tr = np.array([np.linalg.norm(c.t_w2c - gt[i].t_w2c) for i, c in sc.items()])
+            rot = np.array([rotation_angle_deg(c.R_cam_from_world, gt[i].R_cam_from_world) for i, c in sc.items()])
+            tr = np.array([np.linalg.norm(c.t_cam_from_world - gt[i].t_cam_from_world) for i, c in sc.items()])
             row = (f"| {obj} | {seed} | {args.trajectory} | {w}x{h} | {cfg.spp} | {len(sc)} / {args.frames} | "
                    f"{np.median(rot):.4f} | {rot.max():.4f} | {np.median(tr):.3f} | {tr.max():.3f} | {per_frame:.1f} |")
             print(row, flush=True)

@@ -18,6 +18,7 @@ import argparse
 import os
 import time
 
+import cv2
 import numpy as np
 
 
@@ -32,8 +33,6 @@ def main() -> None:
     ap.add_argument("--spp", type=int, default=None, help="pbr samples per pixel (default: SynthConfig's)")
     ap.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
     args = ap.parse_args()
-    import cv2
-
     from nerfpose.capture.board import charuco_corners_mm, make_cv_board
     from nerfpose.geometry import project_points
     from nerfpose.synth.generate import SynthConfig, _Generator, _png_bytes

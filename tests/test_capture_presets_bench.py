@@ -1,12 +1,14 @@
 """benchmarks/capture_accuracy.py --presets: which captures the preset table synthesises, per renderer."""
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
 
 pytest.importorskip("nerfpose.synth.generate")
 _DIR = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(_DIR))  # as `python benchmarks/capture_accuracy.py` has it: its `import guard`
 _SPEC = importlib.util.spec_from_file_location("bench_capture_accuracy", _DIR / "capture_accuracy.py")
 bench = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(bench)

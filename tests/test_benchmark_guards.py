@@ -77,9 +77,10 @@ def _drop(argv: list[str], opts: tuple[str, ...]) -> list[str]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["capture_accuracy", "reconstruct_quality", "pose_ablation"])
+@pytest.mark.parametrize("name", ["capture_accuracy", "label_quality", "reconstruct_quality", "pose_ablation"])
 def test_benchmark_within_its_baseline(name, tmp_path):
-    pytest.importorskip("torch") if name != "capture_accuracy" else None
+    if name in ("reconstruct_quality", "pose_ablation"):
+        pytest.importorskip("torch")
     r = _run_baseline_command(name, tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "figures within tolerance" in r.stdout

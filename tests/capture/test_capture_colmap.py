@@ -29,6 +29,7 @@ def _rel_rot_errors(sc, poses):
     return np.array(out)
 
 
+@pytest.mark.slow  # a pycolmap SfM run end to end
 def test_colmap_unusable_board_then_metric(tmp_path):
     spec = BoardSpec()
     W, H = 400, 300

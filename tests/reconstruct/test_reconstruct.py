@@ -54,6 +54,7 @@ def tiny_surface(tiny):
     return {**tiny, "rec": rec}
 
 
+@pytest.mark.slow  # its own 240-step fit; the surface stage is also in the quick loop (resume, colour prior tests)
 def test_tiny_surface_stage(tiny_surface):
     """The surface stage keeps the silhouettes (NeuS sections: unbiased contours) and its mesh is its
     silhouette (the mask renderer needs no band). (Its colour gain is the benchmark's: on this 20-view

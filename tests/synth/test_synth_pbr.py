@@ -57,6 +57,7 @@ def test_pixels_align_with_the_mesh_and_room(obj):
         assert {gen.pbr.shape_index_of(n) for n in ("object", "board", "table")} <= seen
 
 
+@pytest.mark.slow  # a path-traced capture through `nerfpose capture`
 def test_board_corners_and_capture_poses(tmp_path):
     """640x480 PBR frames: OpenCV finds the ChArUco corners where the GT board pose projects them, and
     ``nerfpose capture`` recovers the GT camera poses from the frames."""
@@ -157,6 +158,7 @@ def test_atlas_reproduces_the_colour_function():
     assert np.mean(np.all(np.abs(px - want) <= 1, axis=1)) > 0.9  # nearest texel: texture edges differ
 
 
+@pytest.mark.slow  # path-traced captures, blurred and not
 def test_motion_blur_and_jpeg_keep_the_gt(tmp_path):
     """Motion blur (sub-frames along the path) smooths the background's edges; JPEG changes the pixels a
     little; neither moves the ground truth."""

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from nerfpose.atomic import atomic_open, write_json
@@ -561,6 +560,14 @@ def save_test_targets(path: PathLike, targets: list[Target]) -> None:
         f.write(write_text_lines)
 
 
+def _cv2():
+    """OpenCV, imported at its first use (its one import in this module): the JSON and CSV readers,
+    all the evaluator needs on a dataset without depth, start faster without it."""
+    import cv2
+
+    return cv2
+
+
 # --------------------------------------------------------------------------------------------------
 # Images
 
@@ -568,11 +575,8 @@ def save_test_targets(path: PathLike, targets: list[Target]) -> None:
 def _read_image(path: Path) -> np.ndarray:
     if not path.is_file():
         raise InputError("image not found", file=path)
-    ext = path.suffix.lower()
-    if ext in (".tif", ".tiff"):
-        im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    else:
-        im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    cv2 = _cv2()
+    im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if im is None:
         raise InputError("cannot decode image", file=path)
     return im
@@ -592,7 +596,7 @@ def save_depth(path: PathLike, depth_mm: np.ndarray, depth_scale: float = 1.0) -
     v = np.round(np.nan_to_num(np.asarray(depth_mm, dtype=np.float64), nan=0.0) / depth_scale)
     if v.max(initial=0) > 65535:
         raise ValueError(f"depth exceeds uint16 range with depth_scale {depth_scale}: max {v.max()}")
-    ok, buf = cv2.imencode(".png", np.clip(v, 0, 65535).astype(np.uint16))
+    ok, buf = _cv2().imencode(".png", np.clip(v, 0, 65535).astype(np.uint16))
     with atomic_open(path, "wb") as f:
         f.write(buf.tobytes())
 
@@ -629,7 +633,7 @@ def save_png(path: PathLike, image: np.ndarray) -> None:
     im = np.asarray(image)
     if im.ndim == 3 and im.shape[2] in (3, 4):
         im = im[..., ::-1] if im.shape[2] == 3 else im[..., [2, 1, 0, 3]]
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(im))
+    ok, buf = _cv2().imencode(".png", np.ascontiguousarray(im))
     if not ok:
         raise ValueError(f"cannot encode image of shape {im.shape} dtype {im.dtype}")
     with atomic_open(path, "wb") as f:
@@ -640,6 +644,7 @@ def load_rgb(path: PathLike) -> np.ndarray:
     """Read a colour image -> (H, W, 3) uint8 RGB."""
     path = Path(path)
     im = _read_image(path)
+    cv2 = _cv2()
     if im.ndim == 2:
         im = cv2.cvtColor(im, cv2.COLOR_GRAY2RGB)
     elif im.shape[2] == 4:

@@ -21,7 +21,7 @@ from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
 
-METHODS = ("board", "grabcut", "depth", "sam", "import")
+METHODS = ("board", "board-stages", "grabcut", "depth", "sam", "import")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -152,16 +152,22 @@ def run(args: argparse.Namespace) -> int:
 
     labels: dict[int, FrameLabel] = {}
     extra_summary = {}
-    if method == "board":
-        from nerfpose.labeling.board_method import BoardConfig, label_board
-
+    if method in ("board", "board-stages"):
         scene.require_poses()
         spec = _find_board(scene.root, args.board)
         if spec is None:
             raise InputError("no board.yaml beside the scene and none in capture_report.json: pass --board",
                              file=scene.root, field="--board", hint=CAPTURE_HINT)
-        cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels,
-                          work_width=args.work_width)
+        if method == "board":
+            from nerfpose.labeling.board_method import BoardConfig, label_board
+
+            cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels,
+                              work_width=args.work_width)
+        else:
+            from nerfpose.labeling.board import BoardConfig, label_board
+
+            cfg = BoardConfig(work_width=args.work_width)
+            cfg.refine.refine, cfg.hull.max_height_mm, cfg.hull.n_voxels = args.refine, args.max_height, args.voxels
         res = label_board(scene.rgb, ids, {i: scene.cameras[i].K for i in ids},
                           {i: scene.cameras[i].cam_from_world for i in ids}, spec, scene.width, scene.height,
                           cfg, progress=bar)

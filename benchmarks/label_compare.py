@@ -1,0 +1,144 @@
+"""The old board method (``labeling/board_method.py``) against the staged one (``labeling/board/``) on
+synthetic captures of both renderers; prints (and with --record writes) one row per capture and method.
+
+Captures are made once with ``nerfpose synth`` (cached under --work; PBR ones are slow) and reused:
+
+* ``basic/<object>_s<seed>``: the project's renderer (``--renderer basic``), tuning data;
+* ``pbr/<name>``: PBR (``--renderer pbr``); which of them is tuning and which held-out is given by
+  --tuning / --heldout (names of folders under ``<work>/pbr``); a held-out capture is only measured
+  with --heldout-run, so that no setting is chosen by it by accident.
+
+Per row: frames, IoU with GT ``mask_visib`` (median / 5th percentile / minimum), the share of frames
+labelled (a non-empty mask and no ``hull_off_board`` / ``empty`` flag), the share of frames whose box
+is within 2 px (largest edge difference of the BOP box), and seconds per frame (wall, with the load
+average of the run beside it). Each method's masks are kept per capture (``<capture>/labels_<m>.npz``)
+and reused for the old method (it does not change) unless --fresh.
+
+    python benchmarks/label_compare.py [--work /work/scratch/label] [--basic blob,box,cylinder,thin,dark]
+        [--frames 24] [--tuning blob_s0,cylinder_s0] [--heldout scissors_s0,fuze_s0,banana_s0,dark_s0]
+        [--heldout-run] [--methods old,new] [--record]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+BAD_FLAGS = ("hull_off_board", "empty")
+
+
+def basic_capture(work: Path, obj: str, seed: int, frames: int) -> Path:
+    """The project-renderer capture of ``obj`` (640x480, made once under ``work/basic``)."""
+    from nerfpose.synth.generate import SynthConfig, make_capture
+
+    cap = work / "basic" / f"{obj}_s{seed}_f{frames}"
+    if not (cap / "gt" / "train" / "000001" / "scene_camera.json").is_file():
+        make_capture(cap, SynthConfig(object=obj, frames=frames, test_frames=0, seed=seed))
+    return cap
+
+
+def run_method(cap: Path, method: str, fresh: bool) -> tuple[dict, dict, float]:
+    """``method`` ('old' or 'new') on the capture's train scene: masks {im_id: (H, W) bool}, flags,
+    seconds per frame (nan when the masks were reused)."""
+    from nerfpose.capture.board import load_board
+    from nerfpose.datasets.bop_io import load_scene_camera
+    from nerfpose.labeling.scene import load_scene
+
+    store = cap / f"labels_{method}.npz"
+    if store.is_file() and not fresh:
+        z = np.load(store, allow_pickle=True)
+        masks = {int(k[1:]): z[k] for k in z.files if k.startswith("m")}
+        return masks, z["flags"].item(), float("nan")
+    sd = cap / "gt" / "train" / "000001"
+    scene, cams, spec = load_scene(sd), load_scene_camera(sd / "scene_camera.json"), load_board(cap / "capture" / "board.yaml")
+    ids = scene.im_ids
+    if method == "old":
+        from nerfpose.labeling.board_method import BoardConfig, label_board
+    else:
+        from nerfpose.labeling.board import BoardConfig, label_board
+    t0 = time.perf_counter()
+    res = label_board(scene.rgb, ids, {i: cams[i].K for i in ids}, {i: cams[i].cam_from_world for i in ids}, spec,
+                      scene.width, scene.height, BoardConfig())
+    dt = (time.perf_counter() - t0) / len(ids)
+    np.savez_compressed(store, flags=np.array(res.flags, dtype=object), **{f"m{i}": res.masks[i] for i in ids})
+    return res.masks, res.flags, dt
+
+
+def grade(cap: Path, masks: dict, flags: dict) -> dict:
+    from nerfpose.datasets.bop_io import load_mask
+    from nerfpose.labeling.hull import mask_iou
+    from nerfpose.labeling.scene import mask_box
+
+    sd = cap / "gt" / "train" / "000001"
+    ious, box_ok, labelled = [], [], []
+    for i in sorted(masks):
+        gt = load_mask(sd / "mask_visib" / f"{i:06d}_000000.png")
+        m = masks[i]
+        ious.append(mask_iou(m, gt))
+        labelled.append(bool(m.any()) and not any(f in BAD_FLAGS for f in flags[i]))
+        if m.any():
+            (x, y, w, h), (gx, gy, gw, gh) = mask_box(m), mask_box(gt)
+            box_ok.append(max(abs(x - gx), abs(y - gy), abs(x + w - gx - gw), abs(y + h - gy - gh)) <= 2)
+        else:
+            box_ok.append(False)
+    v = np.array(ious)
+    return {"frames": len(v), "median": float(np.median(v)), "p5": float(np.percentile(v, 5)), "min": float(v.min()),
+            "labelled": float(np.mean(labelled)), "box2": float(np.mean(box_ok))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--work", type=Path, default=Path("/work/scratch/label"))
+    ap.add_argument("--basic", default="blob,box,cylinder,thin,dark", help="project-renderer objects ('' for none)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--frames", type=int, default=24, help="frames of the project-renderer captures")
+    ap.add_argument("--tuning", default="blob_s0,cylinder_s0", help="PBR tuning captures under WORK/pbr")
+    ap.add_argument("--heldout", default="scissors_s0,fuze_s0,banana_s0,dark_s0", help="PBR held-out captures under WORK/pbr")
+    ap.add_argument("--heldout-run", action="store_true", help="measure the held-out captures too")
+    ap.add_argument("--methods", default="old,new")
+    ap.add_argument("--fresh", action="store_true", help="relabel with the old method too")
+    ap.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
+    ap.add_argument("--section", default="label compare: old vs staged board method")
+    args = ap.parse_args()
+    caps = [("basic", "tuning", o, basic_capture(args.work, o, args.seed, args.frames))
+            for o in filter(None, args.basic.split(","))]
+    caps += [("pbr", "tuning", n, args.work / "pbr" / n) for n in filter(None, args.tuning.split(","))]
+    if args.heldout_run:
+        caps += [("pbr", "held-out", n, args.work / "pbr" / n) for n in filter(None, args.heldout.split(","))]
+    rows = ["| renderer | set | capture | method | frames | median IoU | p5 | min | labelled | box <= 2 px | s/frame (load) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    print(rows[0], flush=True)
+    agg: dict = {}
+    for renderer, subset, name, cap in caps:
+        for m in args.methods.split(","):
+            masks, flags, dt = run_method(cap, m, args.fresh or m != "old")
+            g = grade(cap, masks, flags)
+            load = os.getloadavg()[0]
+            row = (f"| {renderer} | {subset} | {name} | {m} | {g['frames']} | {g['median']:.4f} | {g['p5']:.4f} | "
+                   f"{g['min']:.4f} | {g['labelled']:.2f} | {g['box2']:.2f} | {dt:.2f} ({load:.1f}) |")
+            rows.append(row)
+            print(row, flush=True)
+            agg.setdefault((renderer, subset, m), []).append(g["median"])
+    for (renderer, subset, m), v in agg.items():
+        print(f"mean of medians {renderer} {subset} {m}: {np.mean(v):.4f}")
+    if args.record:
+        import sys
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from results import record
+
+        body = ("Old = labeling/board_method.py, new = labeling/board/ (the staged method); IoU vs GT mask_visib; "
+                "labelled = non-empty mask without hull_off_board / empty; s/frame wall time on 2 shared "
+                "cores with the 1-min load average after the run (nan = masks reused).\n\n" + "\n".join(rows))
+        record(args.section, body, command="python benchmarks/label_compare.py " + " ".join(
+            a for a in os.sys.argv[1:] if a != "--record"))
+
+
+if __name__ == "__main__":
+    main()

@@ -56,6 +56,8 @@ class FrameEvidence:
         sheet: (H, W) bool, the pixels wholly on the printed sheet.
         silhouette: (H, W) bool, the current hull's silhouette (None before the hull).
         mask: (H, W) bool, the frame's mask (None before the hull's silhouette).
+        on_plane: (H, W) int8, near the object what the plane prediction from other views says
+            (:func:`.stages.plane`): 1 the pixel matches it, -1 it differs, 0 not predicted (None before).
         colour: the frame's colour models of object and background (None before they are made, or
             where too little of either is seen).
         flags: the report's flags (``board_not_seen``, ``object_leaves_image``, ``hull_off_board``, ``empty``).
@@ -70,6 +72,7 @@ class FrameEvidence:
     silhouette: np.ndarray | None = None
     mask: np.ndarray | None = None
     colour: ColourModel | None = None
+    on_plane: np.ndarray | None = None
     flags: list[str] = field(default_factory=list)
     report: dict = field(default_factory=dict)
 

@@ -310,6 +310,7 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         if not ev.silhouette.any():
             continue
         near = _dilate(ev.silhouette, reach)
+        ev.on_plane = np.zeros(near.shape, np.int8)
         ask = near & ((ev.votes == WEAK) | ((ev.votes == NONE) & ~ev.sheet))
         if ask.sum() < 20:
             continue
@@ -324,10 +325,13 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         fit = (ev.votes[sl] == STRONG) | ask[sl]
         pred, cnt = predict_from_others(to_linear(rgb), xy[sl], hit[sl] & near[sl], others,
                                         exclude=[hide[j] for j in part], min_valid=3, seed=int(im), fit_mask=fit)
+        e = plane_residual(rgb, pred, cnt >= 3)
+        # the threshold is at least 3.5 noise sigmas of the frame (the board's fit): noisy frames
+        thr = max(s.thr, 3.5 * max(ev.report.get("noise_sigma", [0.0])))
+        ev.on_plane[sl] = np.where(near[sl] & (cnt >= 3), np.where(e < thr, 1, -1), 0)
         ok = ask[sl] & (cnt >= 3)
-        e = plane_residual(rgb, pred, ok)
         v = ev.votes[sl]
-        refuted = ok & (e >= s.thr) & (v == WEAK)
+        refuted = ok & (e >= thr) & (v == WEAK)
         table = ok & (v == NONE)
         # a match is discriminative where the prediction varies over the window by more than half the
         # threshold (the table's grain): STRONG there, WEAK on a uniform table
@@ -335,7 +339,10 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         mu = cv2.blur(g, (5, 5))
         tex = np.sqrt(np.maximum(cv2.blur(g * g, (5, 5)) - mu * mu, 0.0)) > 0.5 * s.thr
         v[refuted] = DIFF
-        v[table] = np.where(e[table] < s.thr, np.where(tex[table], STRONG, WEAK), DIFF)
+        # inside the silhouette a frame may see object surface in a print tone: there the board's
+        # vote stands only where the other views confirm the plane
+        v[ev.silhouette[sl] & (v == WEAK) & (ev.on_plane[sl] != 1)] = NONE
+        v[table] = np.where(e[table] < thr, np.where(tex[table], STRONG, WEAK), DIFF)
         n_ref += int(refuted.sum())
         n_tab += int(table.sum())
     cap.log["plane_refuted_px"], cap.log["plane_table_px"] = n_ref, n_tab
@@ -378,13 +385,18 @@ def colour_model(samples_obj: np.ndarray, samples_bg: np.ndarray, bin_size: int)
 
 def colour(cap: Capture, s: ColourSettings) -> None:
     """Per frame, colour models of the object and of the background (:func:`colour_model`): the
-    background is what lies in a ring outside the hull's silhouette (the hull holds the object, so
-    that is background whatever the frame's votes), the object the DIFF pixels deeper than a quarter
-    of the ring inside it; then the WEAK pixels whose colour is as likely on the object
-    (:meth:`.evidence.ColourModel.object_like`) give no vote (NONE). Reads ``votes``, ``silhouette``;
-    writes ``colour``, ``votes``."""
+    background is what lies in a ring outside the frame's hull silhouette (the hull holds the object,
+    so that is background whatever the frame's votes); the object is one object in every view, so its
+    model pools the DIFF pixels deeper than a quarter of the ring inside the silhouettes of all the
+    frames (a rim seen only at this frame's outline is deep inside in others). Then the WEAK pixels
+    whose colour is as likely on the object (:meth:`.evidence.ColourModel.object_like`) give no vote
+    (NONE). Reads ``votes``, ``silhouette``; writes ``colour``, ``votes``."""
     rng = np.random.default_rng(0)
-    n = 0
+
+    def sample(px, k):
+        return px[rng.choice(len(px), min(len(px), k), replace=False)]
+
+    rings, obj = {}, []
     for im, ev in cap.frames.items():
         ev.colour = None
         if not ev.silhouette.any():
@@ -392,14 +404,19 @@ def colour(cap: Capture, s: ColourSettings) -> None:
         rgb = cap.get(im)
         deep = _erode(ev.silhouette, cap.px(s.ring_px / 4)) & (ev.votes == DIFF)
         ring = _dilate(ev.silhouette, cap.px(s.ring_px)) & ~_dilate(ev.silhouette, cap.px(2))
-        if deep.sum() < 50 or ring.sum() < 50:
-            continue
-        samples = []
-        for m in (deep, ring):
-            px = rgb[m]
-            samples.append(px[rng.choice(len(px), min(len(px), 20000), replace=False)])
-        ev.colour = colour_model(samples[0], samples[1], s.bin_size)
-        like = (ev.votes == WEAK) & ev.colour.object_like(rgb)
+        if ring.sum() >= 50:
+            rings[im] = sample(rgb[ring], 20000)
+        if deep.sum() >= 50:
+            obj.append(sample(rgb[deep], max(20000 // len(cap.frames), 500)))
+    if not obj:
+        return
+    obj = np.concatenate(obj)
+
+    n = 0
+    for im, bg in rings.items():
+        ev = cap.frames[im]
+        ev.colour = colour_model(obj, bg, s.bin_size)
+        like = (ev.votes == WEAK) & ev.colour.object_like(cap.get(im))
         ev.votes[like] = NONE
         n += int(like.sum())
     cap.log["colour_novote_px"] = n
@@ -458,7 +475,11 @@ def trim(cap: Capture, s: TrimSettings) -> None:
     band = s.band_px * cap.px_scale
     min_px = int(round(s.min_component_px * cap.px_scale ** 2)) or 1
     for im, ev in cap.frames.items():
-        unlike = ev.votes == WEAK if ev.colour is None else ~ev.colour.object_like(cap.get(im))
+        unlike = ev.votes == WEAK
+        if ev.colour is not None:  # colour says background, and the other views do not refute the plane
+            unlike = ~ev.colour.object_like(cap.get(im))
+            if ev.on_plane is not None:
+                unlike &= (ev.votes != DIFF) | (ev.on_plane >= 0)
         ev.mask = _clean(trim_to_board(ev.mask, unlike, ev.votes == STRONG, band), min_px)
 
 

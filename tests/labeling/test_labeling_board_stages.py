@@ -8,7 +8,7 @@ import pytest
 from nerfpose.capture.board import BoardSpec
 from nerfpose.geometry import look_at
 from nerfpose.labeling.board import stages as st
-from nerfpose.labeling.board.evidence import DIFF, NONE, STRONG, WEAK, Capture, FrameEvidence
+from nerfpose.labeling.board.evidence import DIFF, NONE, STRONG, WEAK, Capture, ColourModel, FrameEvidence
 from nerfpose.labeling.board.method import STAGES, TRACE_STAGES, BoardConfig, n_settings
 from nerfpose.labeling.board.photometry import predict_board
 
@@ -179,6 +179,52 @@ def test_colour_stage_takes_the_vote_from_board_in_the_objects_colours():
     st.colour(cap, st.ColourSettings())
     assert (ev.votes[60:80, 50:70] == NONE).all()
     assert (ev.votes[:30] == WEAK).all()
+
+
+def test_colour_stage_pools_the_object_over_the_frames():
+    """The object's colour model is one for all frames: a cream rim that lies only at one frame's
+    outline (not deep inside its silhouette) is object-like there because another frame sees it deep."""
+    frames, imgs = {}, {}
+    for k, rim_deep in enumerate((False, True)):
+        rgb = np.full((120, 160, 3), 40, np.uint8)  # black print around
+        rgb[40:80, 50:110] = (30, 90, 30)  # the object: green ...
+        if rim_deep:
+            rgb[50:70, 60:100] = (235, 225, 190)  # ... with a cream part seen deep inside
+        else:
+            rgb[40:42, 50:110] = (235, 225, 190)  # ... the cream rim at the outline only
+        votes = np.full((120, 160), WEAK, np.uint8)
+        votes[40:80, 50:110] = DIFF
+        votes[40:42, 50:110] = WEAK  # the frame takes the rim for white paper
+        sil = np.zeros((120, 160), bool)
+        sil[40:80, 50:110] = True
+        imgs[k] = rgb
+        frames[k] = FrameEvidence(k, K, np.eye(4), votes=votes, sheet=np.ones((120, 160), bool), silhouette=sil)
+    cap = Capture(imgs.__getitem__, frames, SPEC, 160, 120, 0.25)
+    st.colour(cap, st.ColourSettings())
+    assert (frames[0].votes[40:42, 50:110] == NONE).all()  # no vote: the object has that colour
+    assert (frames[0].votes[:30] == WEAK).all()  # the print around keeps its vote
+
+
+def test_trim_keeps_what_only_colour_calls_background():
+    """The trim takes pixels in the background's colours unless they differ from the board and the
+    other views refute the plane there: a dark object pixel so refuted next to black print stays."""
+    rgb = np.full((60, 60, 3), 230, np.uint8)
+    rgb[:, :30] = 35  # black print on the left
+    rgb[10:50, 20:50] = (40, 40, 70)  # the object, dark blue
+    mask = np.zeros((60, 60), bool)
+    mask[10:50, 18:50] = True  # 2 px too wide on the left (over the print)
+    votes = np.full((60, 60), WEAK, np.uint8)
+    votes[10:50, 20:50] = DIFF
+    on_plane = np.full(mask.shape, -1, np.int8)  # the other views refute the plane on the object ...
+    on_plane[10:50, 48:50] = 1  # ... but its right edge they show to be the plane
+    everything_background = ColourModel(8, np.full((32, 32, 32), -1.0, np.float32))
+    ev = FrameEvidence(0, K, np.eye(4), votes=votes, mask=mask.copy(), on_plane=on_plane,
+                       colour=everything_background)
+    cap = Capture(lambda i: rgb, {0: ev}, SPEC, 60, 60, 1.0)
+    st.trim(cap, st.TrimSettings())
+    assert not ev.mask[10:50, 18:20].any()  # the print (WEAK) goes
+    assert ev.mask[10:50, 20:48].all()  # the object stays, though colour alone calls it background
+    assert not ev.mask[10:50, 48:50].any()  # where the plane explains it, it goes
 
 
 def test_trim_to_board_band_depth_and_enclosure():

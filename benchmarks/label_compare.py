@@ -16,7 +16,7 @@ and reused for the old method (it does not change) unless --fresh.
 
     python benchmarks/label_compare.py [--work /work/scratch/label] [--basic blob,box,cylinder,thin,dark]
         [--frames 24] [--tuning blob_s0,cylinder_s0] [--heldout scissors_s0,fuze_s0,banana_s0,dark_s0]
-        [--heldout-run] [--methods old,new] [--record]
+        [--heldout-run] [--methods old,new] [--reuse] [--record] [--note TEXT]
 """
 
 from __future__ import annotations
@@ -103,8 +103,10 @@ def main() -> None:
     ap.add_argument("--heldout-run", action="store_true", help="measure the held-out captures too")
     ap.add_argument("--methods", default="old,new")
     ap.add_argument("--fresh", action="store_true", help="relabel with the old method too")
+    ap.add_argument("--reuse", action="store_true", help="grade the stored masks of every method (no labelling)")
     ap.add_argument("--record", action="store_true", help="write the table into benchmarks/RESULTS.md")
     ap.add_argument("--section", default="label compare: old vs staged board method")
+    ap.add_argument("--note", default="", help="a line written above the table (e.g. the timings of the runs reused)")
     args = ap.parse_args()
     caps = [("basic", "tuning", o, basic_capture(args.work, o, args.seed, args.frames))
             for o in filter(None, args.basic.split(","))]
@@ -117,7 +119,7 @@ def main() -> None:
     agg: dict = {}
     for renderer, subset, name, cap in caps:
         for m in args.methods.split(","):
-            masks, flags, dt = run_method(cap, m, args.fresh or m != "old")
+            masks, flags, dt = run_method(cap, m, not args.reuse and (args.fresh or m != "old"))
             g = grade(cap, masks, flags)
             load = os.getloadavg()[0]
             row = (f"| {renderer} | {subset} | {name} | {m} | {g['frames']} | {g['median']:.4f} | {g['p5']:.4f} | "
@@ -135,7 +137,9 @@ def main() -> None:
 
         body = ("Old = labeling/board_method.py, new = labeling/board/ (the staged method); IoU vs GT mask_visib; "
                 "labelled = non-empty mask without hull_off_board / empty; s/frame wall time on 2 shared "
-                "cores with the 1-min load average after the run (nan = masks reused).\n\n" + "\n".join(rows))
+                "cores with the 1-min load average after the run (nan = masks reused). " + args.note + "\n\n"
+                + "\n".join(rows) + "\n\n" + "\n".join(
+                    f"- mean of medians, {r} {sub} {m}: {np.mean(v):.4f}" for (r, sub, m), v in agg.items()))
         record(args.section, body, command="python benchmarks/label_compare.py " + " ".join(
             a for a in os.sys.argv[1:] if a != "--record"))
 

@@ -1,7 +1,9 @@
 """Automatic object masks and boxes for a captured scene (BOP mask/, mask_visib/, scene_gt_info.json).
 
-Methods: ``board`` (default when the scene has camera poses and a board: what differs from the
-predicted board, carved into a visual hull across the views, projected back), ``grabcut`` (from 2D
+Methods: ``board`` (default when the scene has camera poses and a board: the staged method of
+labeling/board/: what differs from the predicted board and from the board plane seen from other
+views, carved into a visual hull across the views, projected back, trimmed), ``board-legacy`` (the
+method before it, labeling/board_method.py), ``grabcut`` (from 2D
 boxes per frame; ``--multiview`` then carves a visual hull with the scene's cameras and refines),
 ``depth`` (RGB-D: points above the board plane), ``sam`` (a local SAM checkpoint) and ``import``
 (a folder of PNGs). Writes labeling_report.json (per frame: area, cross-view consistency, flags) and,
@@ -21,7 +23,7 @@ from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
 
-METHODS = ("board", "board-stages", "grabcut", "depth", "sam", "import")
+METHODS = ("board", "board-legacy", "grabcut", "depth", "sam", "import")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -152,13 +154,13 @@ def run(args: argparse.Namespace) -> int:
 
     labels: dict[int, FrameLabel] = {}
     extra_summary = {}
-    if method in ("board", "board-stages"):
+    if method in ("board", "board-legacy"):
         scene.require_poses()
         spec = _find_board(scene.root, args.board)
         if spec is None:
             raise InputError("no board.yaml beside the scene and none in capture_report.json: pass --board",
                              file=scene.root, field="--board", hint=CAPTURE_HINT)
-        if method == "board":
+        if method == "board-legacy":  # the method before labeling/board/ (labeling/board_method.py)
             from nerfpose.labeling.board_method import BoardConfig, label_board
 
             cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels,

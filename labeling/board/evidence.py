@@ -99,10 +99,6 @@ class Capture:
     hull: HullGrid | None = None
     log: dict = field(default_factory=dict)
 
-    @property
-    def ids(self) -> list[int]:
-        return list(self.frames)
-
     def px(self, at_640: float) -> int:
         """A pixel size given at 640 px width, at the working size (at least 1)."""
         return max(int(round(at_640 * self.px_scale)), 1)

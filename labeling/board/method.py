@@ -51,11 +51,8 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class RefineSettings:
-    """Settings of the optional last stage.
-
-    Attributes:
-        refine: "none" or "grabcut" (GrabCut on a band along the outline, seeded by the mask).
-    """
+    """Settings of the optional last stage: ``refine`` "none" or "grabcut" (GrabCut on a band along
+    the outline, seeded by the mask)."""
 
     refine: str = "none"
 

@@ -140,9 +140,6 @@ def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_sa
     return Photometry(sol.T.copy(), s)
 
 
-# --------------------------------------------------------------------------------------------------
-# Pixel classes
-
 def reflectance_envelope(refl: np.ndarray, shift_px: float) -> tuple[np.ndarray, np.ndarray]:
     """The least and the greatest (H, W) of the predicted reflectance ``refl`` (H, W) over shifts of
     up to ``shift_px`` (<= 0.5) pixels along either image axis (linear interpolation between a pixel

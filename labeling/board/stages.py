@@ -1,23 +1,12 @@
 """The board method's stages: each a function ``stage(cap, settings)`` on a :class:`.evidence.Capture`,
-with its own small settings group. Their order and what each reads and writes is in :mod:`.method`.
+with its own small settings group; their order, and what each reads and writes, is in :mod:`.method`.
 
-The cues, in the order they are used:
-
-1. the board's own prediction (:func:`board`): what the printed pattern looks like from the frame's
-   pose, lit or in shadow; discriminative only where the pattern has an edge nearby;
-2. the visual hull (:func:`carve`): a voxel above the board survives only where nearly every view
-   that votes sees something other than the board along its ray;
-3. the board plane from other views (:func:`plane`): the board and the table around the sheet are
-   the plane z = 0, and other views warped through it predict what this frame must show there,
-   shadows included; the object, above the plane, moves against the print from view to view
-   (parallax), so a surface that merely looks like a shadow on the paper is refuted;
-4. colour models of the object and of the background (:func:`colour`): where the board prediction
-   holds but the object's colours are as likely (a dark surface over a black square, white over the
-   paper), the pixel is no evidence either way, and the hull is carved again by the views that can
-   tell;
-5. the hull's silhouette in every frame, trimmed to what the frame itself shows to be board
-   (:func:`trim`); where it lies over what no model checks, colour decides (:func:`off_model`); the
-   outline grown to the colour edge (:func:`grow`).
+The cues, in order: the board's own prediction from the pose (:func:`board`); the visual hull of
+what is not the board (:func:`carve`); the board plane seen from other views (:func:`plane`: what
+lies on z = 0 looks the same from every view, what stands above it moves against the print);
+colour models of the object (one for all views) and of the background around it (:func:`colour`);
+then each frame's hull silhouette trimmed to what the frame shows to be board (:func:`trim`), colour
+deciding where no model checks (:func:`off_model`), the outline grown to the colour edge (:func:`grow`).
 """
 
 from __future__ import annotations
@@ -45,16 +34,15 @@ def _disc(r: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
-def _dilate(m: np.ndarray, r: int) -> np.ndarray:
+def _dilate(m: np.ndarray, r: int, erode: bool = False) -> np.ndarray:
+    """(H, W) bool ``m`` dilated (``erode``: eroded) by a disc of radius ``r`` px."""
     import cv2
 
-    return m.copy() if r <= 0 else cv2.dilate(m.astype(np.uint8), _disc(r)) > 0
+    return m.copy() if r <= 0 else (cv2.erode if erode else cv2.dilate)(m.astype(np.uint8), _disc(r)) > 0
 
 
 def _erode(m: np.ndarray, r: int) -> np.ndarray:
-    import cv2
-
-    return m.copy() if r <= 0 else cv2.erode(m.astype(np.uint8), _disc(r)) > 0
+    return _dilate(m, r, erode=True)
 
 
 def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
@@ -69,8 +57,7 @@ def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
     return keep[lab]
 
 
-# --------------------------------------------------------------------------------------------------
-# 1. The board's prediction
+# --- 1. The board's prediction -------------------------------------------------------------------
 
 
 @dataclass
@@ -167,8 +154,7 @@ def board(cap: Capture, s: BoardSettings) -> None:
             ev.flags.append("board_not_seen")
 
 
-# --------------------------------------------------------------------------------------------------
-# 2. The visual hull
+# --- 2. The visual hull --------------------------------------------------------------------------
 
 
 @dataclass
@@ -262,8 +248,7 @@ def recarve(cap: Capture, s: HullSettings) -> None:
     _set_hull(cap, carve_votes(cap, s), s)
 
 
-# --------------------------------------------------------------------------------------------------
-# 3. The board plane from other views
+# --- 3. The board plane from other views ---------------------------------------------------------
 
 
 @dataclass
@@ -289,16 +274,17 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
 
     Each frame's plane (z = 0: the sheet and the table) near the hull's silhouette is predicted by
     ``s.partners`` other frames warped onto it (:func:`nerfpose.labeling.plane.predict_from_others`,
-    leaving out where the hull hides the plane in them). A WEAK pixel that differs from the prediction
-    is not on the plane (a dark surface that passes for a shadow on the paper): DIFF. A NONE pixel off
-    the sheet (the table) that matches is STRONG where the prediction is textured, else WEAK; one that
-    differs is DIFF (where a low view sees the object against the table). Reads ``votes``, ``silhouette``; writes ``votes``.
-    """
+    leaving out where the hull hides the plane in them); ``on_plane`` records per pixel whether it
+    matches (within ``s.thr`` or 3.5 noise sigmas). A WEAK pixel that differs is not on the plane (a
+    dark surface that passes for a shadow on the paper): DIFF; one inside the silhouette that is not
+    confirmed may be object surface in a print tone: NONE. A NONE pixel off the sheet (the table)
+    that matches is STRONG where the prediction is textured, else WEAK; one that differs is DIFF.
+    Reads ``votes``, ``silhouette``, ``report``; writes ``votes``, ``on_plane``."""
     import cv2
 
     from nerfpose.labeling.plane import plane_points, plane_residual, predict_from_others, to_linear, to_srgb
 
-    ids = cap.ids
+    ids = list(cap.frames)
     C = np.stack([-ev.cam_from_board[:3, :3].T @ ev.cam_from_board[:3, 3] for ev in cap.frames.values()])
     x0, y0, x1, y1 = board_outline_mm(cap.spec)
     ctr = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0])
@@ -326,7 +312,6 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         pred, cnt = predict_from_others(to_linear(rgb), xy[sl], hit[sl] & near[sl], others,
                                         exclude=[hide[j] for j in part], min_valid=3, seed=int(im), fit_mask=fit)
         e = plane_residual(rgb, pred, cnt >= 3)
-        # the threshold is at least 3.5 noise sigmas of the frame (the board's fit): noisy frames
         thr = max(s.thr, 3.5 * max(ev.report.get("noise_sigma", [0.0])))
         ev.on_plane[sl] = np.where(near[sl] & (cnt >= 3), np.where(e < thr, 1, -1), 0)
         ok = ask[sl] & (cnt >= 3)
@@ -339,8 +324,6 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         mu = cv2.blur(g, (5, 5))
         tex = np.sqrt(np.maximum(cv2.blur(g * g, (5, 5)) - mu * mu, 0.0)) > 0.5 * s.thr
         v[refuted] = DIFF
-        # inside the silhouette a frame may see object surface in a print tone: there the board's
-        # vote stands only where the other views confirm the plane
         v[ev.silhouette[sl] & (v == WEAK) & (ev.on_plane[sl] != 1)] = NONE
         v[table] = np.where(e[table] < thr, np.where(tex[table], STRONG, WEAK), DIFF)
         n_ref += int(refuted.sum())
@@ -348,8 +331,7 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
     cap.log["plane_refuted_px"], cap.log["plane_table_px"] = n_ref, n_tab
 
 
-# --------------------------------------------------------------------------------------------------
-# 4. Colour models of the object and of the background
+# --- 4. Colour models of the object and of the background ----------------------------------------
 
 
 @dataclass
@@ -422,8 +404,7 @@ def colour(cap: Capture, s: ColourSettings) -> None:
     cap.log["colour_novote_px"] = n
 
 
-# --------------------------------------------------------------------------------------------------
-# 5. Masks
+# --- 5. Masks ------------------------------------------------------------------------------------
 
 
 def silhouette(cap: Capture, s: None = None) -> None:

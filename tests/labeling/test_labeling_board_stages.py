@@ -306,13 +306,13 @@ def test_label_board_end_to_end(tiny_scene, refine):
         np.testing.assert_array_equal(seen[i][-1][1], res.masks[i])
 
 
-def test_cli_reaches_the_staged_method(tiny_scene):
-    """``nerfpose label --method board-stages`` runs this package end to end and writes masks."""
+def test_cli_reaches_the_legacy_method(tiny_scene):
+    """``nerfpose label --method board-legacy`` runs the method before this package (board_method.py)."""
     from nerfpose.app.cli import main
     from nerfpose.datasets.bop_io import load_mask
     from nerfpose.labeling.hull import mask_iou
 
-    assert main(["label", str(tiny_scene), "--method", "board-stages", "--voxels", "200000"]) == 0
+    assert main(["label", str(tiny_scene), "--method", "board-legacy", "--voxels", "200000"]) == 0
     ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
     ious = [mask_iou(load_mask(tiny_scene / "mask" / f"{i:06d}_000000.png"),
                      load_mask(tiny_scene / "gt_mask" / f"{i:06d}_000000.png")) for i in ids]

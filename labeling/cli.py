@@ -1,7 +1,9 @@
 """Automatic object masks and boxes for a captured scene (BOP mask/, mask_visib/, scene_gt_info.json).
 
-Methods: ``board`` (default when the scene has camera poses and a board: what differs from the
-predicted board, carved into a visual hull across the views, projected back), ``grabcut`` (from 2D
+Methods: ``board`` (default when the scene has camera poses and a board: the staged method of
+labeling/board/: what differs from the predicted board and from the board plane seen from other
+views, carved into a visual hull across the views, projected back, trimmed), ``board-legacy`` (the
+method before it, labeling/board_method.py), ``grabcut`` (from 2D
 boxes per frame; ``--multiview`` then carves a visual hull with the scene's cameras and refines),
 ``depth`` (RGB-D: points above the board plane), ``sam`` (a local SAM checkpoint) and ``import``
 (a folder of PNGs). Writes labeling_report.json (per frame: area, cross-view consistency, flags) and,
@@ -17,11 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from nerfpose.capture.board import board_from_dict, load_board
 from nerfpose.errors import InputError
 
 log = logging.getLogger(__name__)
 
-METHODS = ("board", "grabcut", "depth", "sam", "import")
+METHODS = ("board", "board-legacy", "grabcut", "depth", "sam", "import")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,8 +70,6 @@ def _work_width(text: str) -> int | None:
 
 
 def _find_board(scene_dir: Path, given: Path | None):
-    from nerfpose.capture.board import board_from_dict, load_board
-
     if given is not None:
         return load_board(given)
     for cand in (scene_dir / "board.yaml", scene_dir.parent / "board.yaml",
@@ -152,16 +153,22 @@ def run(args: argparse.Namespace) -> int:
 
     labels: dict[int, FrameLabel] = {}
     extra_summary = {}
-    if method == "board":
-        from nerfpose.labeling.board_method import BoardConfig, label_board
-
+    if method in ("board", "board-legacy"):
         scene.require_poses()
         spec = _find_board(scene.root, args.board)
         if spec is None:
             raise InputError("no board.yaml beside the scene and none in capture_report.json: pass --board",
                              file=scene.root, field="--board", hint=CAPTURE_HINT)
-        cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels,
-                          work_width=args.work_width)
+        if method == "board-legacy":  # the method before labeling/board/ (labeling/board_method.py)
+            from nerfpose.labeling.board_method import BoardConfig, label_board
+
+            cfg = BoardConfig(refine=args.refine, max_height_mm=args.max_height, n_voxels=args.voxels,
+                              work_width=args.work_width)
+        else:
+            from nerfpose.labeling.board import BoardConfig, label_board
+
+            cfg = BoardConfig(work_width=args.work_width)
+            cfg.refine.refine, cfg.hull.max_height_mm, cfg.hull.n_voxels = args.refine, args.max_height, args.voxels
         res = label_board(scene.rgb, ids, {i: scene.cameras[i].K for i in ids},
                           {i: scene.cameras[i].cam_from_world for i in ids}, spec, scene.width, scene.height,
                           cfg, progress=bar)

@@ -111,8 +111,7 @@ def test_the_floors_hold():
 def test_no_other_stage_imported_inside_a_function_unless_heavy():
     bad = [f"{src}:{line} imports {dst} inside a function" for src, dst, in_func, line in EDGES
            if in_func and dst != "import_module" and _package(src) != _package(dst)
-           and _package(dst) in (*STAGES, WIRING) and not _heavy(dst)
-           and _package(src) != "nerfpose.labeling"]  # labeling/: rebuilt on its own branch (issue 36)
+           and _package(dst) in (*STAGES, WIRING) and not _heavy(dst)]
     assert not bad, "\n".join(bad)
 
 

@@ -41,11 +41,12 @@ def test_demo_fast(tmp_path):
     assert st["capture"]["rot_err_deg_median"] < 0.1 and st["capture"]["centre_err_mm_median"] < 1.0
     assert st["label"]["mask_iou_median"] > 0.85
     assert d["nerf_mask_iou"] > 0.85
-    # a fixed number of training steps (not minutes): the same figures on a loaded machine as on an idle
-    # one. The floors are the targets for the quick start (the figures measured are in
-    # benchmarks/RESULTS.md, "Demo"), with a margin below what the demo reached.
+    # a fixed number of training steps (not minutes): about the same figures on a loaded machine as on an
+    # idle one. The floors are what the fast demo reliably reaches (benchmarks/RESULTS.md, "Demo budget":
+    # AR 0.83-0.93, ADD-0.1d 0.75-1.0 over seeds and reruns), with a margin: ADD one test view (of 8)
+    # below the lowest seen, AR below every run; the targets (AR 0.6, ADD 0.5) lie under both.
     from nerfpose.app.demo import FAST
 
-    assert d["bop19_average_recall"] >= 0.6 and d["add_0.1d"] >= 0.5, (d["bop19_average_recall"], d["add_0.1d"])
+    assert d["bop19_average_recall"] >= 0.75 and d["add_0.1d"] >= 0.625, (d["bop19_average_recall"], d["add_0.1d"])
     assert st["train"]["steps"] == FAST.train_steps
     assert "BOP19 AR" in r.stdout

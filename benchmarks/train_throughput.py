@@ -194,8 +194,14 @@ def main(argv=None) -> int:
     (out / "throughput.json").write_text(json.dumps({"args": vars(args), "load": [load0, load1],
                                                      "results": results}, indent=2) + "\n")
 
-    note = (f"Data: {args.data} (train {train_root}, {args.frames} frames; test {args.test_frames} views, "
-            f"{args.occluders} occluders), {args.parallel} trainings side by side, one thread each; load average "
+    # the data's own sizes (a capture made beforehand need not have the options' defaults)
+    info = json.loads((gt_root / "synth_info.json").read_text()).get("config", {}) \
+        if (gt_root / "synth_info.json").is_file() else {}
+    n_train = sum(len(json.loads(f.read_text())) for f in (train_root / "train").glob("*/scene_gt.json"))
+    n_test = len(json.loads((gt_root / "test_targets_bop19.json").read_text()))
+    note = (f"Data: {args.data} (train {train_root}, {n_train} frames; test {n_test} targets, "
+            f"{info.get('occluders', '?')} occluders per view), {args.parallel} trainings side by side, one thread "
+            f"each; load average "
             f"{load0[0]:.1f} -> {load1[0]:.1f} on {os.cpu_count()} cores. speed = the first variant's CPU-s/step "
             "over the row's; solver ms: median per object, solver + refiner, wall under the load / CPU. Variants: "
             + "; ".join(f"{v}: `{' '.join(VARIANTS[v]) or 'defaults'}`" for v in names))

@@ -72,8 +72,8 @@ def run_method(cap: Path, method: str, fresh: bool) -> tuple[dict, dict, float]:
 
 def grade(cap: Path, masks: dict, flags: dict) -> dict:
     from nerfpose.datasets.bop_io import load_mask
-    from nerfpose.labeling.hull import mask_iou
     from nerfpose.labeling.scene import mask_box
+    from nerfpose.metrics import mask_iou
 
     sd = cap / "gt" / "train" / "000001"
     ious, box_ok, labelled = [], [], []

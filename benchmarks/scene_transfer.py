@@ -46,7 +46,7 @@ def per_view_add(csv_path: Path, root: Path, cad_from_canon: np.ndarray, scale: 
     """{im_id: (ADD / diameter, visib_fract)} of the best-scored estimate per target image (ADD in the GT
     frame, after ``align.json``'s canonical -> GT transform; inf where the image has no estimate)."""
     from nerfpose.datasets import bop_io
-    from nerfpose.regress.functional import add_error
+    from nerfpose.metrics import add_error
 
     sd = root / "test" / "000001"
     gts, infos = bop_io.load_scene_gt(sd / "scene_gt.json"), bop_io.load_scene_gt_info(sd / "scene_gt_info.json")

@@ -154,7 +154,7 @@ def test_json_errors_are_typed(tmp_path):
 def test_gt_numbers_are_checked(tmp_path, t, ok):
     """The fast conversion of plain JSON numbers keeps every check of the element-wise one."""
     p = tmp_path / "scene_gt.json"
-    p.write_text('{"1": [{"obj_id": 1, "cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1], "cam_t_m2c": %s}]}' % t)
+    p.write_text('{"1": [{"obj_id": 1, "cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1], "cam_t_m2c": ' + t + '}]}')
     if ok is True:
         assert np.array_equal(io.load_scene_gt(p)[1][0].t, np.array(json.loads(t), np.float64))
     else:

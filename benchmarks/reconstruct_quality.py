@@ -14,6 +14,7 @@ Also: the centre ablation (initial object centre 20 mm off) and the frame-rule c
     OMP_WAIT_POLICY=PASSIVE python benchmarks/reconstruct_quality.py [--objects blob box ...] [--iters N]
         [--threads 2] [--lego] [--no-ablation] [--no-frame-check] [--work DIR]
         [--set surface_at=0.5 ...]   (ReconstructConfig overrides; surface_at=none: no surface stage)
+        [--geometry-only]   (no held-out renders: the geometry measures alone, minutes sooner)
         [--lego-iters 2000] [--lego-set w_tv=2e-3 ...]   (the same for the lego fit)
 
 The lego subset alone: ``--objects --no-ablation --no-frame-check --lego``.
@@ -366,7 +367,10 @@ def alignment(pseudo: dict, gt: dict) -> tuple[np.ndarray, float, float]:
 
 def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str = "hemisphere",
                cfg_over: dict | None = None, curve_every: int = 0, tag: str = "", log=print,
-               elevation: tuple[float, float] | None = None, split: bool = False) -> dict:
+               elevation: tuple[float, float] | None = None, split: bool = False, heldout: bool = True) -> dict:
+    """Capture ``obj`` (cached under ``work``), fit it, and measure it (see the module docstring). ``heldout``
+    False: no held-out / test-view renders and no mask-renderer timing (their figures are nan): the
+    geometry measures alone, in a few minutes less."""
     from nerfpose.synth.generate import SynthConfig, make_capture
 
     name = Path(obj).stem if obj not in KNOWN else obj
@@ -425,9 +429,11 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
     wall_fit = res.timings["fit_s"] - state["eval_s"]
     rec, m = res.rec, res.model
     bfn = rec.world_from_nerf()
-    hm = heldout_metrics(rec, bfn, held)
+    nan = float("nan")
+    hm = heldout_metrics(rec, bfn, held) if heldout else dict.fromkeys(
+        ("iou", "psnr_mean", "psnr_interp", "psnr_fit", "psnr_fit_inner"), nan)
     iou_h, psnr_h = hm["iou"], hm["psnr_fit"]
-    iou_t = heldout_metrics(rec, bfn, test, use_rgb=False)["iou"]
+    iou_t = heldout_metrics(rec, bfn, test, use_rgb=False)["iou"] if heldout else nan
     pseudo = bop_io.load_scene_gt(Path(res.paths["scene_gt"]))
     gt = bop_io.load_scene_gt(scene_dir / "scene_gt.json")
     A, rot_err, t_err = alignment(pseudo, gt)
@@ -446,12 +452,12 @@ def run_object(obj: str, work: Path, iters: int, seed: int = 0, trajectory: str 
                  "mesh+band": MaskRenderer(m.vertices, m.faces, field=rec.field, obj_from_nerf=m.obj_from_nerf, s=rec.s)}
     mr_stats = {}
     vols = []
-    for i in range(len(test.im_ids)):
+    for i in range(len(test.im_ids) if heldout else 0):
         K2 = scale_K(test.K[i], 0.5)
         cfn = test.cam_from_world[i] @ bfn
         vols.append((K2, cfn @ np.linalg.inv(m.obj_from_nerf), render_image(rec.field, K2, cfn, 160, 120, rec.s,
                                                                            rgb=False)["mask"] > 0.5))
-    for kind, mr in renderers.items():
+    for kind, mr in (renderers if heldout else {}).items():
         mr_iou, mr_ms = [], []
         for K2, cfo, vol in vols:
             mr.render_mask(K2, cfo, (160, 120))
@@ -618,9 +624,11 @@ PSNR_NOTE = ("PSNR (dB, held-out capture frames, object mask; object over the su
 
 
 def _value(v: str):
-    """A --set value: a number, a tuple of numbers (``40,80,128``), ``none`` (None) or a string."""
+    """A --set value: a number, a tuple of numbers (``40,80,128``), ``none`` (None), ``true`` / ``false`` or a string."""
     if v.lower() in ("none", "null"):
         return None
+    if v.lower() in ("true", "false"):  # booleans (photo_carve=false: the string "false" would be truthy)
+        return v.lower() == "true"
     try:
         return tuple(float(x) if "." in x else int(x) for x in v.split(",")) if "," in v else \
             (float(v) if "." in v or "e" in v else int(v))
@@ -682,6 +690,8 @@ def main(argv=None) -> int:
                     help="only the concave measures of a reconstruction already made: OUT written by `nerfpose "
                          "reconstruct` from CAPTURE's training scene (every 5th of its 125 frames held out, as "
                          "here), labelled LABEL (e.g. its settings); repeatable; no fit is run")
+    ap.add_argument("--geometry-only", action="store_true", help="no held-out / test-view renders and no "
+                    "mask-renderer timing: chamfer, diameter, pose and (concave) split measures only")
     ap.add_argument("--record", default=None, help="write the final tables into benchmarks/RESULTS.md under "
                     "this section name")
     args = ap.parse_args(argv)
@@ -707,8 +717,10 @@ def main(argv=None) -> int:
         print(f"skipped {o}: not present")
     objects = [o for o in objects if o not in missing]
     for obj, seed in [(o, sd) for o in objects for sd in args.seeds]:
-        r = run_object(obj, work, args.iters, seed=seed, curve_every=args.curve_every, cfg_over=over,
-                       elevation=elevation, split=args.split or Path(obj).stem in CONCAVE)
+        r = run_object(obj, work, args.iters, seed=seed, curve_every=0 if args.geometry_only else args.curve_every,
+                       cfg_over=over,
+                       elevation=elevation, split=args.split or Path(obj).stem in CONCAVE,
+                       heldout=not args.geometry_only)
         rows.append(r)
         print(HEADER)
         print(fmt_row(r), flush=True)

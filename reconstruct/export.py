@@ -339,14 +339,15 @@ def signed_distance_grid(v_nerf: np.ndarray, faces: np.ndarray, solid: np.ndarra
 
 @torch.no_grad()
 def surface_mesh(field: GridField, board_from_nerf: np.ndarray, level_alpha: float | None = 0.25,
-                 views: MaskViews | None = None, floor_z_mm: float | None = None, close_vox: int = CLOSE_VOX
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+                 views: MaskViews | None = None, floor_z_mm: float | None = None, close_vox: int = CLOSE_VOX,
+                 fill_unseen: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """The field's cleaned surface: (vertices (V, 3) NeRF mm, faces (F, 3) outward, solid voxels
     (nz, ny, nx) bool, {"surface_level_alpha" | "surface_level_sdf_mm", "surface_level_search"}).
 
     A density field: marching cubes at ``level_alpha`` (with ``views``, :func:`calibrate_level`'s).
     A signed-distance field (``field.is_sdf``): at ``sdf = 0`` (its surface was fitted to the images
-    and masks directly; no level to choose). See :func:`extract_model` for ``floor_z_mm``/``close_vox``."""
+    and masks directly; no level to choose). See :func:`extract_model` for ``floor_z_mm``/``close_vox``.
+    ``fill_unseen`` (with ``views``): the space no view sees empty is filled (:func:`fill_unseen_interior`)."""
     from scipy import ndimage
 
     vox = field.voxel_mm
@@ -364,14 +365,73 @@ def surface_mesh(field: GridField, board_from_nerf: np.ndarray, level_alpha: flo
         info["surface_level_alpha"] = float(level_alpha)
     if not solid.any():
         raise RuntimeError("the reconstruction is empty (no voxel above the surface level)")
+    if fill_unseen and views is not None:
+        solid = fill_unseen_interior(solid, lo, vox, views)
+        info["unseen_filled"] = True
     v_nerf, faces = _marching_cubes(sd, solid, level, lo, vox)
     return _floor_fn(board_from_nerf, floor_z_mm)(v_nerf), faces, solid, info
+
+
+def fill_unseen_interior(solid: np.ndarray, lo: np.ndarray, vox: float, views: MaskViews,
+                         tol_vox: float = 1.5) -> np.ndarray:
+    """The solid (nz, ny, nx) bool with the space that no view sees as empty filled.
+
+    A voxel outside the solid is *seen empty* by a view when it projects into that view's image in front
+    of the solid's first surface there (by more than ``tol_vox`` voxels; the first surface from a depth
+    buffer of the solid's boundary voxels on cells a little larger than a voxel's image, as in
+    :mod:`nerfpose.reconstruct.carve`) or outside its mask. Voxels that no view sees empty are behind
+    the surface in every view: the object's inside. A fit seeded as a fog (``ReconstructConfig.hull_od``)
+    never has to make that inside opaque (no ray reaches it), and where it stays below the surface level and
+    reaches the outside through a part no view sees (the underside on the board) hole filling keeps it
+    and marching cubes puts surface all through the object. A cavity that views see into, the space
+    above an opening and a handle's hole are seen empty and stay open. ``lo``: the first voxel centre
+    (x, y, z) NeRF mm; ``vox``: voxel size mm; ``views``: the views (K, cam_from_nerf, masks)."""
+    from scipy import ndimage
+
+    zyx_c = np.argwhere(~solid)
+    pc = np.asarray(lo, np.float64) + zyx_c[:, ::-1] * vox
+    inm = inside_masks(pc, views)  # outside some mask: seen empty by that view
+    zyx_c, pc = zyx_c[inm], pc[inm]
+    if not len(pc):
+        return solid
+    p = np.pad(solid, 1, constant_values=False)
+    inner = (p[:-2, 1:-1, 1:-1] & p[2:, 1:-1, 1:-1] & p[1:-1, :-2, 1:-1] & p[1:-1, 2:, 1:-1]
+             & p[1:-1, 1:-1, :-2] & p[1:-1, 1:-1, 2:])
+    ps = np.asarray(lo, np.float64) + np.argwhere(solid & ~inner)[:, ::-1] * vox
+    seen = np.zeros(len(pc), bool)
+    N, H, W = views.masks.shape
+    for i in range(N):
+        T, K = views.cam_from_nerf[i], views.K[i]
+
+        def proj(q):
+            c = q @ T[:3, :3].T + T[:3, 3]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return (c @ K[0]) / c[:, 2], (c @ K[1]) / c[:, 2], c[:, 2]
+        us, vs, zs = proj(ps)
+        uc, vc, zc = proj(pc)
+        front_ok = zs > 1e-6
+        if not front_ok.any():
+            continue
+        cell = max(1.0, 1.25 * float(K[0, 0]) * vox / float(np.median(zs[front_ok])))
+        gw, gh = int(W / cell) + 2, int(H / cell) + 2
+
+        def cid(u, v):
+            u = np.nan_to_num(np.clip(np.floor(u / cell), 0, gw - 1))
+            v = np.nan_to_num(np.clip(np.floor(v / cell), 0, gh - 1))
+            return (u + v * gw).astype(np.int64)
+        front = np.full(gw * gh, np.inf)
+        np.minimum.at(front, cid(us[front_ok], vs[front_ok]), zs[front_ok])
+        ok = (zc > 1e-6) & (uc >= 0) & (uc <= W - 1) & (vc >= 0) & (vc <= H - 1)
+        seen |= ok & (zc < front[cid(uc, vc)] - tol_vox * vox)
+    add = np.zeros_like(solid)
+    add[tuple(zyx_c[~seen].T)] = True
+    return _largest_component(ndimage.binary_fill_holes(solid | add))
 
 
 @torch.no_grad()
 def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: float | None = 0.25,
                   shading: Shading | None = None, views: MaskViews | None = None,
-                  floor_z_mm: float | None = None, close_vox: int = CLOSE_VOX) -> Model:
+                  floor_z_mm: float | None = None, close_vox: int = CLOSE_VOX, fill_unseen: bool = False) -> Model:
     """Marching cubes on the cleaned density (mm), vertex colours from the colour grid, canonical frame.
 
     With ``views`` the surface level is :func:`calibrate_level`'s (``level_alpha`` is then ignored).
@@ -382,8 +442,10 @@ def extract_model(field: GridField, board_from_nerf: np.ndarray, level_alpha: fl
     ``floor_z_mm``: the object rests on the board plane at this board z (0: the plane; board z points
     into the table). Its underside is never observed (the field's box ends a little below the plane,
     and marching cubes closes the solid up to a voxel beyond), so mesh vertices and solid voxels
-    below the plane are moved onto it."""
-    v_nerf, faces, solid, level_info = surface_mesh(field, board_from_nerf, level_alpha, views, floor_z_mm, close_vox)
+    below the plane are moved onto it. ``fill_unseen`` (with ``views``): the space that no view sees empty
+    is filled before marching cubes (:func:`fill_unseen_interior`; for fits seeded as a fog)."""
+    v_nerf, faces, solid, level_info = surface_mesh(field, board_from_nerf, level_alpha, views, floor_z_mm, close_vox,
+                                                    fill_unseen)
     vox = field.voxel_mm
     lo = field.lo.cpu().numpy().astype(np.float64)
     R, t = board_from_nerf[:3, :3], board_from_nerf[:3, 3]

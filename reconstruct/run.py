@@ -131,7 +131,7 @@ def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: in
     # The object rests on the board (unless board_clip_mm is None): its underside is the board plane.
     floor = 0.0 if rec.cfg.board_clip_mm is not None else None
     model = export.extract_model(rec.field, board_from_nerf, shading=rec.shading(), views=rec.mask_views(),
-                                 floor_z_mm=floor)
+                                 floor_z_mm=floor, fill_unseen=rec.cfg.hull_od is not None)
     mesh = model.trimesh()
     bop_io.save_ply(paths["model"], mesh)
     infos = {}

@@ -121,7 +121,9 @@ class ReconstructConfig:
     ``--concave`` (figures in benchmarks/RESULTS.md and the commit messages)."""
     hull_od: float | None = None
     """Initial optical depth per first-grid voxel inside the visual hull (None: 3.05, opaque; e.g. 0.3:
-    a fog that rays through an opening see through, for ``carve_at``)."""
+    a fog that rays through an opening see through, for ``carve_at``). With it the meshes (the surface stage's
+    seed and the export) fill the space that no view sees empty (``export.fill_unseen_interior``): the
+    fog inside a convex object is never made opaque."""
     photo_carve: bool = False
     """Carve the visual hull by photo-consistency before the fit (:func:`nerfpose.reconstruct.carve.photo_carve`):
     the field is seeded with the space the views agree is surface, not the masks' hull (a cavity, the
@@ -644,7 +646,8 @@ class Reconstructor:
 
         cfg, f = self.cfg, self.field
         floor = 0.0 if cfg.board_clip_mm is not None else None
-        v, faces, solid, _ = surface_mesh(f, self.world_from_nerf(), views=self.mask_views(), floor_z_mm=floor)
+        v, faces, solid, _ = surface_mesh(f, self.world_from_nerf(), views=self.mask_views(), floor_z_mm=floor,
+                                          fill_unseen=cfg.hull_od is not None)
         lo = f.lo.cpu().numpy().astype(np.float64)
         new = f.resampled(lo, f.hi.cpu().numpy().astype(np.float64), f.shape, colour_upsample=cfg.surface_colour_upsample)
         if floor is not None:  # the mesh's underside is the board plane: voxels below it are outside

@@ -86,7 +86,8 @@ def test_mesh_and_nocs_follow_the_carved_cavity(cup):
 
     rec, bfo = cup["rec"], cup["board_from_obj"]
     bfn = rec.world_from_nerf()
-    model = export.extract_model(rec.field, bfn, views=rec.mask_views(8), floor_z_mm=0.0)
+    # as `nerfpose reconstruct` exports a fit seeded as a fog: the space no view sees empty filled
+    model = export.extract_model(rec.field, bfn, views=rec.mask_views(8), floor_z_mm=0.0, fill_unseen=True)
     gtobj_from_obj = np.linalg.inv(bfo) @ model.board_from_obj
     # a camera 250 mm straight above the cup's axis looking down (board z points into the table)
     top = np.eye(4)  # cam axes = board axes: looking along board +z, down

@@ -127,7 +127,9 @@ class ReconstructConfig:
     photo_carve: bool = False
     """Carve the visual hull by photo-consistency before the fit (:func:`nerfpose.reconstruct.carve.photo_carve`):
     the field is seeded with the space the views agree is surface, not the masks' hull (a cavity, the
-    space above an opening); the masks' outline is never carved."""
+    space above an opening); the masks' outline is never carved. Opt-in, with ``carve_at=0 hull_od=0.3``,
+    for objects with openings: on a convex object it is slower than the default seed and less accurate
+    (figures in the commit messages)."""
     carve_views: int = 40
     """Views (evenly spaced) that ``photo_carve`` compares (its time grows with them)."""
     carve_ratio: float = 2.5

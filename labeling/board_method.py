@@ -80,8 +80,19 @@ import numpy as np
 
 from nerfpose.capture.board import BoardSpec, board_image
 from nerfpose.errors import InputError
-from nerfpose.labeling.hull import HullGrid, HullProjector, carve, intersect_hulls, mask_iou, visual_hull
+from nerfpose.labeling.board.photometry import (  # noqa: F401  (predict_board, fit_photometry: used by tests)
+    Photometry,
+    _basis,
+    board_outline_mm,
+    fit_photometry,
+    predict_board,
+    reflectance_envelope,
+)
+from nerfpose.labeling.hull import HullGrid, HullProjector, carve, intersect_hulls, visual_hull
 from nerfpose.labeling.resample import grow_to_colour_edges, resize_rgb, upsample_mask, working_size
+
+# the board's prediction and its photometric model: the staged method's, the same code
+from nerfpose.metrics import mask_iou
 
 log = logging.getLogger(__name__)
 
@@ -420,143 +431,8 @@ class BoardConfig:
 # Prediction of the board
 
 
-def board_outline_mm(spec: BoardSpec) -> tuple[float, float, float, float]:
-    """(x0, y0, x1, y1) board-frame extent (mm) of the printed sheet: the pattern plus its margin."""
-    w, h = spec.size_mm
-    m = float(spec.margin_mm)
-    return (-m, -m, w + m, h + m)
-
-
-def predict_board(spec: BoardSpec, K: np.ndarray, cam_from_board: np.ndarray, width: int, height: int,
-                  px_per_mm: float = 4.0, supersample: int = 3, _tex: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """The board as the camera sees it: reflectance (H, W) float32 in [0, 1] (0 = print, 1 = paper)
-    and the coverage (H, W) float32 in [0, 1] (fraction of the pixel on the sheet).
-
-    The sheet (pattern + white margin) is warped by the plane homography at ``supersample`` samples
-    per pixel side and area-averaged, so the prediction is anti-aliased like a camera image.
-    """
-    import cv2
-
-    tex = board_image(spec, px_per_mm, margin=True) if _tex is None else _tex
-    m = float(spec.margin_mm)
-    s = int(supersample)
-    # texel (u, v) centre at ((u + 0.5) / ppm - m) mm; supersampled pixel (a, b) at ((a + 0.5) / s - 0.5) px
-    S_tex = np.array([[1.0 / px_per_mm, 0.0, 0.5 / px_per_mm - m], [0.0, 1.0 / px_per_mm, 0.5 / px_per_mm - m],
-                      [0.0, 0.0, 1.0]])
-    R, t = cam_from_board[:3, :3], cam_from_board[:3, 3]
-    H_img = np.asarray(K, np.float64) @ np.column_stack([R[:, 0], R[:, 1], t]) @ S_tex
-    S_ss = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
-    Hs = S_ss @ H_img
-    big = cv2.warpPerspective(tex.astype(np.float32) / 255.0, Hs, (width * s, height * s), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    ones = np.ones(tex.shape, np.float32)
-    cov = cv2.warpPerspective(ones, Hs, (width * s, height * s), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    refl = cv2.resize(big, (width, height), interpolation=cv2.INTER_AREA)
-    cov = cv2.resize(cov, (width, height), interpolation=cv2.INTER_AREA)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        refl = np.where(cov > 1e-3, refl / np.maximum(cov, 1e-3), 0.0).astype(np.float32)
-    return np.clip(refl, 0, 1), np.clip(cov, 0, 1)
-
-
 # --------------------------------------------------------------------------------------------------
 # Photometric fit
-
-
-def _basis(width: int, height: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
-    u = 2.0 * xs / max(width - 1, 1) - 1.0
-    v = 2.0 * ys / max(height - 1, 1) - 1.0
-    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
-
-
-@dataclass
-class Photometry:
-    """Per-channel model of the board in one frame: ``obs_c(x) = A_c(x) * reflectance(x) + C_c(x)``
-    with A, C quadratic in the image coordinates.
-
-    Attributes:
-        coef: (3, 12) per channel [A coefficients (6), C coefficients (6)].
-        sigma: (3,) robust noise estimate (grey levels) of the fit residuals.
-    """
-
-    coef: np.ndarray
-    sigma: np.ndarray
-
-    def maps(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-        """A, C as (H, W, 3) float32 maps."""
-        ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
-        B = _basis(width, height, ys.ravel(), xs.ravel())
-        n = B.shape[1]
-        A = (B @ self.coef[:, :n].T).reshape(height, width, 3)
-        C = (B @ self.coef[:, n:].T).reshape(height, width, 3)
-        return A.astype(np.float32), C.astype(np.float32)
-
-
-def fit_photometry(rgb: np.ndarray, refl: np.ndarray, usable: np.ndarray, max_samples: int = 30000,
-                   iters: int = 6, seed: int = 0, saturation: float | None = 254.0) -> Photometry | None:
-    """Robust fit of :class:`Photometry` on the ``usable`` (H, W) bool pixels (the sheet, away from
-    pattern edges). Returns None when too few pixels (or no contrast) remain.
-
-    Pixels with a channel at or above ``saturation`` (grey levels; None: all used) are left out while
-    enough of both print tones remain: where the paper clips, the model's white (A + C) is held at the
-    clip level, and with a light that brightens part of the sheet (the black print there at 68
-    against 55 elsewhere, the paper clipped) the fit then bends the offsets C to fit it, so that the
-    black print under the highlight looked different by 40 grey levels. The threshold is the clip
-    itself (254: 255 less a level), not a margin below it: lit paper at 252 +- 3 has most samples
-    at 250 or more, and leaving those out left the paper in the object's shadow as the white (box s3
-    f23: fitted 129 against 252 observed; 19 of 800 frames of seeds 0-3 fitted more than 10 levels
-    below the observed white at 250, none at 254).
-    """
-    H, W = usable.shape
-    if saturation is not None:
-        unsat = usable & np.all(rgb < saturation, axis=-1)
-        if (unsat & (refl >= 0.5)).sum() >= 200 and (unsat & (refl < 0.5)).sum() >= 200:
-            usable = unsat
-    ys, xs = np.nonzero(usable)
-    if len(ys) < 200:
-        return None
-    rng = np.random.default_rng(seed)
-    if len(ys) > max_samples:
-        sel = rng.choice(len(ys), max_samples, replace=False)
-        ys, xs = ys[sel], xs[sel]
-    b = refl[ys, xs].astype(np.float64)
-    if b.max() - b.min() < 0.5:
-        return None
-    B = _basis(W, H, ys.astype(np.float64), xs.astype(np.float64))
-    X = np.concatenate([B * b[:, None], B], axis=1)
-    Y = rgb[ys, xs].astype(np.float64)  # (N, 3)
-    # One inlier set for the three channels, which also refuses samples off in hue (the residual
-    # less its channel mean): a coloured surface that matches the print within the tolerance in
-    # every channel (dark green on black) would otherwise pull the fit's offsets towards its colour
-    # around it, and the neutral print there would then look tinted.
-    # The first inliers are those close to a uniform print (each tone's median colour): started
-    # from the least-squares fit of every sample, the object and its shadow (a third of the sheet in
-    # a low view) bend the fit, and the inlier loop then settles on a wrong model (noise estimate
-    # 8.0 against 2.9; black print 22 grey levels off at the 95th percentile against 2.5).
-    dark = b < 0.5
-    w = np.ones(len(Y), bool)
-    if dark.sum() >= 50 and (~dark).sum() >= 50:
-        c0, w0 = np.median(Y[dark], axis=0), np.median(Y[~dark], axis=0)
-        r0 = Y - (c0 + (w0 - c0) * b[:, None])
-        s0 = 1.4826 * np.median(np.abs(r0 - np.median(r0, axis=0)), axis=0) + 0.5
-        w0_in = np.all(np.abs(r0) < 3.0 * s0, axis=1)
-        if w0_in[dark].sum() >= 20 and w0_in[~dark].sum() >= 20:
-            w = w0_in
-    for _ in range(iters):
-        sol, *_ = np.linalg.lstsq(X[w], Y[w], rcond=None)  # (12, 3)
-        r = Y - X @ sol
-        q = r - r.mean(axis=1, keepdims=True)
-        med_r, med_q = np.median(r[w], axis=0), np.median(q[w], axis=0)
-        s = 1.4826 * np.median(np.abs(r[w] - med_r), axis=0) + 0.5
-        s_q = 1.4826 * np.median(np.abs(q[w] - med_q), axis=0) + 0.5
-        w_new = np.all(np.abs(r) < 3.0 * s, axis=1) & np.all(np.abs(q - med_q) < 3.0 * s_q, axis=1)
-        if w_new.sum() < 50:
-            break
-        if np.array_equal(w_new, w):
-            break
-        w = w_new
-    return Photometry(sol.T.copy(), s)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -653,24 +529,6 @@ def shadow_edge(img: np.ndarray, pred: np.ndarray, lo: np.ndarray, hi: np.ndarra
     near_lit = cv2.dilate(lit.astype(np.uint8), k) > 0
     near_sh = cv2.dilate(shadowed.astype(np.uint8), k) > 0
     return ok & near_lit & near_sh
-
-
-def reflectance_envelope(refl: np.ndarray, shift_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """The least and the greatest (H, W) of the predicted reflectance ``refl`` (H, W) over shifts of
-    up to ``shift_px`` (<= 0.5) pixels along either image axis (linear interpolation between a pixel
-    and its four neighbours): the prediction's tolerance to a pose error of that size. The 3 x 3
-    min / max (a whole pixel) accepts any grey between black and white next to every print edge,
-    which in a marker's dense cells is most of the area, so any object surface there matched the
-    print."""
-    r = np.pad(refl, 1, mode="edge")
-    c = r[1:-1, 1:-1]
-    a = float(np.clip(shift_px, 0.0, 0.5))
-    lo, hi = c.copy(), c.copy()
-    for nb in (r[:-2, 1:-1], r[2:, 1:-1], r[1:-1, :-2], r[1:-1, 2:]):
-        v = (1.0 - a) * c + a * nb
-        np.minimum(lo, v, out=lo)
-        np.maximum(hi, v, out=hi)
-    return lo, hi
 
 
 def classify_pixels(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, cfg: BoardConfig,

@@ -424,11 +424,3 @@ class HullProjector:
         uv = (p @ np.asarray(K).T)[:, :2] / (p @ np.asarray(K).T)[:, 2:3]
         return bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5)
                            & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)))
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two bool masks (1.0 when both are empty)."""
-    a = np.asarray(a, bool)
-    b = np.asarray(b, bool)
-    u = np.logical_or(a, b).sum()
-    return 1.0 if u == 0 else float(np.logical_and(a, b).sum() / u)

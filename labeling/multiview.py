@@ -11,7 +11,8 @@ import numpy as np
 
 from nerfpose.errors import InputError
 from nerfpose.labeling.grabcut import grabcut_refine
-from nerfpose.labeling.hull import HullProjector, mask_iou, visual_hull
+from nerfpose.labeling.hull import HullProjector, visual_hull
+from nerfpose.metrics import mask_iou
 
 
 def multiview_refine(images, im_ids: list[int], K: np.ndarray, cam_from_world: np.ndarray,

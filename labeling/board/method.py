@@ -43,8 +43,9 @@ from nerfpose.errors import InputError
 from nerfpose.geometry import scale_K
 from nerfpose.labeling.board import stages as st
 from nerfpose.labeling.board.evidence import Capture, FrameEvidence
-from nerfpose.labeling.hull import HullGrid, HullProjector, mask_iou
+from nerfpose.labeling.hull import HullGrid, HullProjector
 from nerfpose.labeling.resample import resize_rgb, upsample_mask, working_size
+from nerfpose.metrics import mask_iou
 
 log = logging.getLogger(__name__)
 

@@ -596,8 +596,8 @@ def test_edge_coverage_drops_the_outline_pixels_the_object_covers_less_than_half
     that differs from the board at all reaches half a pixel to a pixel too far (the box 2 px too
     large); the coverage test keeps the pixels covered at least about half."""
     from nerfpose.labeling.board_method import refine_edge_coverage
-    from nerfpose.labeling.hull import mask_iou
     from nerfpose.labeling.scene import mask_box
+    from nerfpose.metrics import mask_iou
 
     shape = (80, 120)
     rng = np.random.default_rng(0)

@@ -286,7 +286,7 @@ def test_label_board_end_to_end(tiny_scene, refine):
     from nerfpose.capture.board import load_board
     from nerfpose.datasets.bop_io import load_mask, load_rgb, load_scene_camera
     from nerfpose.labeling.board import label_board
-    from nerfpose.labeling.hull import mask_iou
+    from nerfpose.metrics import mask_iou
 
     ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
     cams = load_scene_camera(tiny_scene / "scene_camera.json")
@@ -310,7 +310,7 @@ def test_cli_reaches_the_legacy_method(tiny_scene):
     """``nerfpose label --method board-legacy`` runs the method before this package (board_method.py)."""
     from nerfpose.app.cli import main
     from nerfpose.datasets.bop_io import load_mask
-    from nerfpose.labeling.hull import mask_iou
+    from nerfpose.metrics import mask_iou
 
     assert main(["label", str(tiny_scene), "--method", "board-legacy", "--voxels", "200000"]) == 0
     ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))

@@ -10,8 +10,8 @@ import pytest
 from nerfpose.app.cli import main
 from nerfpose.datasets.bop_io import load_mask, load_rgb, load_scene_camera, load_scene_gt_info, save_png
 from nerfpose.labeling.board_method import BoardConfig, label_board
-from nerfpose.labeling.hull import mask_iou
 from nerfpose.labeling.scene import mask_box
+from nerfpose.metrics import mask_iou
 
 
 def _ious(scene, out=None):

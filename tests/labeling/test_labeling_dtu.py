@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 
 from nerfpose.labeling.grabcut import grabcut_box
-from nerfpose.labeling.hull import mask_iou
 from nerfpose.labeling.idr import load_idr_cameras
 from nerfpose.labeling.multiview import multiview_refine
 from nerfpose.labeling.scene import mask_box
+from nerfpose.metrics import mask_iou
 
 IDS = [0, 6, 12, 18, 24, 30, 36, 42]
 S = 4

@@ -7,7 +7,7 @@ import pytest
 
 from nerfpose.errors import InputError
 from nerfpose.labeling.grabcut import grabcut_box, grabcut_refine
-from nerfpose.labeling.hull import mask_iou
+from nerfpose.metrics import mask_iou
 
 
 def _image(seed=0):

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from nerfpose.geometry import look_at
-from nerfpose.labeling.hull import HullProjector, carve, mask_iou, signed_distance_px, visual_hull
+from nerfpose.labeling.hull import HullProjector, carve, signed_distance_px, visual_hull
 from nerfpose.labeling.multiview import frustum_box
+from nerfpose.metrics import mask_iou
 
 W, H = 64, 48
 K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])

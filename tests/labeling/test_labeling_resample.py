@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from nerfpose.geometry import scale_K
-from nerfpose.labeling.hull import mask_iou
 from nerfpose.labeling.resample import guided_filter, upsample_mask, working_size
+from nerfpose.metrics import mask_iou
 
 
 def test_working_size_keeps_the_aspect_and_leaves_small_frames_alone():

@@ -402,30 +402,35 @@ def fill_unseen_interior(solid: np.ndarray, lo: np.ndarray, vox: float, views: M
     N, H, W = views.masks.shape
     for i in range(N):
         T, K = views.cam_from_nerf[i], views.K[i]
-
-        def proj(q):
-            c = q @ T[:3, :3].T + T[:3, 3]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                return (c @ K[0]) / c[:, 2], (c @ K[1]) / c[:, 2], c[:, 2]
-        us, vs, zs = proj(ps)
-        uc, vc, zc = proj(pc)
+        us, vs, zs = _project_points(ps, T, K)
+        uc, vc, zc = _project_points(pc, T, K)
         front_ok = zs > 1e-6
         if not front_ok.any():
             continue
         cell = max(1.0, 1.25 * float(K[0, 0]) * vox / float(np.median(zs[front_ok])))
         gw, gh = int(W / cell) + 2, int(H / cell) + 2
-
-        def cid(u, v):
-            u = np.nan_to_num(np.clip(np.floor(u / cell), 0, gw - 1))
-            v = np.nan_to_num(np.clip(np.floor(v / cell), 0, gh - 1))
-            return (u + v * gw).astype(np.int64)
         front = np.full(gw * gh, np.inf)
-        np.minimum.at(front, cid(us[front_ok], vs[front_ok]), zs[front_ok])
+        np.minimum.at(front, _cell_ids(us[front_ok], vs[front_ok], cell, gw, gh), zs[front_ok])
         ok = (zc > 1e-6) & (uc >= 0) & (uc <= W - 1) & (vc >= 0) & (vc <= H - 1)
-        seen |= ok & (zc < front[cid(uc, vc)] - tol_vox * vox)
+        seen |= ok & (zc < front[_cell_ids(uc, vc, cell, gw, gh)] - tol_vox * vox)
     add = np.zeros_like(solid)
     add[tuple(zyx_c[~seen].T)] = True
     return _largest_component(ndimage.binary_fill_holes(solid | add))
+
+
+def _project_points(q: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points q (N, 3) NeRF mm -> pixel u, v (N,) and depth z (N,) mm in the camera ``T`` (4, 4)
+    ``cam_from_nerf``, ``K`` (3, 3); inf / nan where z = 0."""
+    c = q @ T[:3, :3].T + T[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (c @ K[0]) / c[:, 2], (c @ K[1]) / c[:, 2], c[:, 2]
+
+
+def _cell_ids(u: np.ndarray, v: np.ndarray, cell: float, gw: int, gh: int) -> np.ndarray:
+    """Pixel coordinates -> the id of their ``cell`` px square in a ``gw`` x ``gh`` grid (clipped)."""
+    u = np.nan_to_num(np.clip(np.floor(u / cell), 0, gw - 1))
+    v = np.nan_to_num(np.clip(np.floor(v / cell), 0, gh - 1))
+    return (u + v * gw).astype(np.int64)
 
 
 @torch.no_grad()

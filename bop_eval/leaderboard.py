@@ -185,7 +185,7 @@ def evaluate_many(
     from nerfpose.atomic import write_json
     from nerfpose.bop_eval.data import load_eval_data
     from nerfpose.bop_eval.evaluate import evaluate
-    from nerfpose.bop_eval.results_check import check_results, parse_result_name, raise_first
+    from nerfpose.bop_eval.results_check import check_results, raise_first, result_file_target
     from nerfpose.datasets.bop_io import parse_results_csv
 
     alignments, align_sha = None, None
@@ -205,16 +205,7 @@ def evaluate_many(
             continue
         seen.add(rp)
         try:
-            if not p.is_file():
-                raise InputError("result file not found", file=p)
-            ds, sp, st = dataset, split, split_type
-            if ds is None or sp is None:
-                try:
-                    _, d0, s0, st0 = parse_result_name(p.stem)
-                except InputError as e:
-                    raise InputError(e.message, file=p, field=e.field, hint=e.hint) from None
-                ds, sp = ds or d0, sp or s0
-                st = st if st is not None else st0
+            ds, sp, st = result_file_target(p, p.stem, dataset, split, split_type)
             raw = p.read_bytes()
             try:
                 text = raw.decode("utf-8")

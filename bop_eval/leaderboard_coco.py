@@ -47,7 +47,7 @@ def evaluate_coco_many(paths: Sequence[str | Path], datasets_root: str | Path, c
     from nerfpose.bop_eval.coco import load_coco_gt
     from nerfpose.bop_eval.coco_cli import evaluate_file, result_name
     from nerfpose.bop_eval.leaderboard import method_name
-    from nerfpose.bop_eval.results_check import parse_result_name
+    from nerfpose.bop_eval.results_check import result_file_target
 
     gt_cache: dict = {}
     fp: dict = {}
@@ -60,15 +60,7 @@ def evaluate_coco_many(paths: Sequence[str | Path], datasets_root: str | Path, c
 
     for p in map(Path, paths):
         try:
-            if not p.is_file():
-                raise InputError("result file not found", file=p)
-            ds, sp, st = dataset, split, split_type
-            if ds is None or sp is None:
-                try:
-                    _, d0, s0, st0 = parse_result_name(result_name(p))
-                except InputError as e:
-                    raise InputError(e.message, file=p, field=e.field, hint=e.hint) from None
-                ds, sp, st = ds or d0, sp or s0, st if st is not None else st0
+            ds, sp, st = result_file_target(p, result_name(p), dataset, split, split_type)
             gkey = (ds, sp, st, str(targets), bbox_type, stream)
             if gkey not in fp:
                 gt_cache[gkey] = load_coco_gt(datasets_root, ds, sp, st, targets, bbox_type, stream)

@@ -17,6 +17,7 @@ Decisions (documented in ``docs``/the CLI help):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -54,6 +55,22 @@ def parse_result_name(stem: str) -> tuple[str, str, str, str | None]:
         raise InputError(f"result file name '{stem}': '{parts[1]}' is not DATASET-SPLIT[-TYPE]", field="file name",
                          hint="or give --dataset and --split")
     return parts[0], ds[0], ds[1], (ds[2] if len(ds) > 2 and ds[2] else None)
+
+
+def result_file_target(path: Path, name: str, dataset: str | None, split: str | None,
+                       split_type: str | None) -> tuple[str, str, str | None]:
+    """The (dataset, split, split type) a result file is scored on: the given ones, the others from its
+    name ``name`` (``METHOD_DATASET-SPLIT[_TYPE]``, :func:`parse_result_name`). InputError naming the
+    file when it does not exist or its name says none of them."""
+    if not path.is_file():
+        raise InputError("result file not found", file=path)
+    if dataset is not None and split is not None:
+        return dataset, split, split_type
+    try:
+        _, d0, s0, st0 = parse_result_name(name)
+    except InputError as e:
+        raise InputError(e.message, file=path, field=e.field, hint=e.hint) from None
+    return dataset or d0, split or s0, split_type if split_type is not None else st0
 
 
 def average_time_per_image(res: Results) -> float:

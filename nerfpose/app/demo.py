@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from nerfpose.app.pipeline import load_config, object_layout, run_pipeline
+from nerfpose.app.pipeline import load_config, object_layout, read_json_or_empty, run_pipeline
 from nerfpose.atomic import write_json, write_text
 from nerfpose.datasets.bop_io import load_mask, load_ply, load_scene_camera, load_scene_gt
 from nerfpose.geometry import make_T
@@ -148,9 +148,9 @@ def run_demo(out: Path, fast: bool = False, object_name: str = "blob", seed: int
     lay = object_layout(cfg.out, obj)
     ds_root, scene = lay.dataset, lay.scene
     gt_scene = synth_root / "gt" / "train" / "000001"
-    scores = _read(lay.scores(obj.test_root))
+    scores = read_json_or_empty(lay.scores(obj.test_root))
     add_01 = scores.get("errors", {}).get("add", {}).get("average_recall")
-    pred = _read(lay.predictions / "predict_report.json")
+    pred = read_json_or_empty(lay.predictions / "predict_report.json")
     rec = grade_reconstruction(ds_root, scene, gt_scene)
     demo = {
         "bop19_average_recall": scores.get("bop19_average_recall"),
@@ -176,13 +176,6 @@ def run_demo(out: Path, fast: bool = False, object_name: str = "blob", seed: int
     }
     write_json(out / "demo_report.json", demo)
     return demo
-
-
-def _read(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
 
 
 def print_table(d: dict) -> None:

@@ -340,7 +340,8 @@ def _opts(section: dict[str, Any], verb: str | None = None) -> list[str]:
     return out
 
 
-def _read_json(path: Path) -> dict:
+def read_json_or_empty(path: Path) -> dict:
+    """A report's JSON, or {} when it is missing or unreadable (reports are figures, never inputs)."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
@@ -420,7 +421,7 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
               ["train", str(ds_root), "--obj-id", str(obj.obj_id), "--split", "train", "--drop-resume",
                "--out", str(ckpt.parent)]
               + _opts(sec["train"], "train"),
-              resume_flag="--resume", figures=lambda: _read_json(ckpt.with_name(ckpt.stem + "_report.json")),
+              resume_flag="--resume", figures=lambda: read_json_or_empty(ckpt.with_name(ckpt.stem + "_report.json")),
               previews=[ckpt.with_name(ckpt.stem + "_loss.png")]),
     ]
     if obj.test_root is not None:
@@ -430,7 +431,7 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
             "predict", [ckpt, ds_root / "models", obj.test_root / "test"], [csv],
             ["predict", str(obj.test_root), "--split", "test", "--method", "nerfpose", "--checkpoint", str(ckpt),
              "--obj-id", str(obj.obj_id), "--out", str(pred_dir)] + _opts(sec["predict"], "predict"),
-            figures=lambda: _read_json(pred_dir / "predict_report.json")))
+            figures=lambda: read_json_or_empty(pred_dir / "predict_report.json")))
         ev_argv = ["eval", str(csv), "--datasets-root", str(obj.test_root.parent), "--out", str(lay.eval)]
         ev_inputs = [csv, obj.test_root / "test"]
         gt_train = obj.test_root / "train" / "000001" / "scene_gt.json"
@@ -453,23 +454,23 @@ def build_stages(cfg: PipelineConfig, obj: ObjectSpec) -> list[Stage]:
 def _capture_figures(scene: Path) -> dict:
     """The capture report's counts for the pipeline report: its ``summary`` (frames, kept, dropped by
     reason, corners, median board RMS) and the pose method."""
-    r = _read_json(scene / "capture_report.json")
+    r = read_json_or_empty(scene / "capture_report.json")
     return {**(r.get("summary") or {}), **{k: r[k] for k in ("method", "metric") if k in r}}
 
 
 def _label_figures(scene: Path) -> dict:
-    r = _read_json(scene / "labeling_report.json")
+    r = read_json_or_empty(scene / "labeling_report.json")
     return {k: v for k, v in r.items() if not isinstance(v, (list, dict)) or k == "summary"}
 
 
 def _reconstruct_figures(ds_root: Path, obj_id: int) -> dict:
-    r = _read_json(ds_root / "nerf" / f"obj_{obj_id:06d}_report.json")
+    r = read_json_or_empty(ds_root / "nerf" / f"obj_{obj_id:06d}_report.json")
     return {k: r[k] for k in ("frames", "iterations", "diameter_mm", "voxel_mm", "faces", "timings", "warnings")
             if k in r}
 
 
 def _align_figures(path: Path) -> dict:
-    r = _read_json(path)
+    r = read_json_or_empty(path)
     objs = r.get("objects", {})
     return {f"obj_{k}": {kk: vv for kk, vv in v.items() if kk in ("method", "inliers", "n_frames", "scale",
                                                                  "residual_rot_deg_rms", "residual_t_mm_rms")}
@@ -477,7 +478,7 @@ def _align_figures(path: Path) -> dict:
 
 
 def _eval_figures(path: Path) -> dict:
-    r = _read_json(path)
+    r = read_json_or_empty(path)
     return {k: v for k, v in r.items() if k.startswith("bop19_") and not isinstance(v, (dict, list))}
 
 
@@ -487,7 +488,7 @@ def _eval_figures(path: Path) -> dict:
 
 def run_stage(stage: Stage, record: Path, key: str, resume: bool, run_cli: Callable[[list[str]], int]) -> dict:
     """Run one stage unless its record holds ``key`` and its outputs exist; returns its record."""
-    old = _read_json(record)
+    old = read_json_or_empty(record)
     if old.get("key") == key and all(p.exists() for p in stage.outputs):
         log.info("%s: up to date, skipped", stage.name)
         return {**old, "skipped": True}
@@ -568,7 +569,7 @@ def run_pipeline(cfg: PipelineConfig, run_cli: Callable[[list[str]], int] | None
     else:
         failures = []
         cache_path = cfg.out / ".pipeline_hash_cache.json"
-        cache = _read_json(cache_path)
+        cache = read_json_or_empty(cache_path)
         try:
             for obj in cfg.objects:
                 prev_key = ""
@@ -632,7 +633,7 @@ def _stage_task(cfg: PipelineConfig, obj_name: str, name: str, prev: dict | None
     obj = next(o for o in cfg.objects if o.name == obj_name)
     recdir = cfg.out / obj.name / ".pipeline"
     cache_path = recdir / "hash_cache.json"  # one per object: the objects' tasks run at once
-    cache = _read_json(cache_path)
+    cache = read_json_or_empty(cache_path)
 
     def extra(st: Stage) -> list[str]:
         if "threads" in cfg.sections.get(st.name, {}) or st.argv[0] not in _THREADED:

@@ -62,14 +62,19 @@ def test_refine_pulls_a_perturbed_pose_back(scene, seed):
     assert rotation_angle_deg(res2.R, T[:3, :3]) < 1.5 and np.linalg.norm(res2.t - T[:3, 3]) < 5
 
 
-def test_contour_term_alone_fixes_depth(scene):
-    """With NOCS off, the silhouette alone moves a pose 15 % too far back to the right depth."""
-    mesh, mapping, r, cr = scene
-    n = 32
+def _true_silhouette(r, n: int = 32):
+    """(n, K (3, 3), cam_from_obj T (4, 4) mm, the mask probabilities (n, n) of the model at T, rendered
+    at 4x and averaged: what a perfect network would predict) for the contour-only tests."""
     K = np.array([[60.0, 0, 15.5], [0, 60.0, 15.5], [0, 0, 1]])
     T = look_at(np.array([200.0, -250.0, 200.0]), np.zeros(3))
     big = r.render(upscaled_K(K, 4), T, 4 * n, 4 * n, roi=None).mask.astype(np.float32)
-    mp = big.reshape(n, 4, n, 4).mean((1, 3))
+    return n, K, T, big.reshape(n, 4, n, 4).mean((1, 3))
+
+
+def test_contour_term_alone_fixes_depth(scene):
+    """With NOCS off, the silhouette alone moves a pose 15 % too far back to the right depth."""
+    mesh, mapping, r, cr = scene
+    n, K, T, mp = _true_silhouette(r)
     nocs = np.zeros((n, n, 3))
     t0 = T[:3, 3] * 1.15
     res = refine_pose(T[:3, :3], t0, mp, nocs, K, mapping, cr, RefineConfig(nocs_weight=0.0))
@@ -96,14 +101,9 @@ def test_contour_renderer_matches_a_full_fine_render(scene):
 def test_contour_term_has_no_depth_bias(scene, start):
     """The silhouette alone holds the true depth and brings a pose 3 % nearer or farther to within 0.8 %
     (the rendered contour pixels lie half a fine pixel inside the outline, as the predicted mask's inner
-    boundary pixels do; comparing them with the outline itself put this object
-    2.5-3 % off in depth)."""
+    boundary pixels do; comparing them with the outline itself biased the depth)."""
     mesh, mapping, r, cr = scene
-    n = 32
-    K = np.array([[60.0, 0, 15.5], [0, 60.0, 15.5], [0, 0, 1]])
-    T = look_at(np.array([200.0, -250.0, 200.0]), np.zeros(3))
-    big = r.render(upscaled_K(K, 4), T, 4 * n, 4 * n, roi=None).mask.astype(np.float32)
-    mp = big.reshape(n, 4, n, 4).mean((1, 3))
+    n, K, T, mp = _true_silhouette(r)
     res = refine_pose(T[:3, :3], T[:3, 3] * start, mp, np.zeros((n, n, 3)), K, mapping, cr,
                       RefineConfig(nocs_weight=0.0, iterations=10))
     assert abs(res.t[2] / T[2, 3] - 1) < 0.008, res.t[2] / T[2, 3]

@@ -560,16 +560,16 @@ def save_test_targets(path: PathLike, targets: list[Target]) -> None:
         f.write(write_text_lines)
 
 
+# --------------------------------------------------------------------------------------------------
+# Images
+
+
 def _cv2():
     """OpenCV, imported at its first use (its one import in this module): the JSON and CSV readers,
     all the evaluator needs on a dataset without depth, start faster without it."""
     import cv2
 
     return cv2
-
-
-# --------------------------------------------------------------------------------------------------
-# Images
 
 
 def _read_image(path: Path) -> np.ndarray:

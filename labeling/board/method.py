@@ -157,7 +157,6 @@ def label_board(images, im_ids: list[int], Ks: dict[int, np.ndarray], cam_from_b
     get_full = images if callable(images) else images.__getitem__
     wrap = progress or (lambda it, **kw: it)
     w, h = working_size(width, height, cfg.work_width)
-    sx, sy = w / width, h / height
     cache: dict[int, np.ndarray] = {}
 
     def get(im: int) -> np.ndarray:
@@ -165,7 +164,7 @@ def label_board(images, im_ids: list[int], Ks: dict[int, np.ndarray], cam_from_b
             cache[im] = resize_rgb(get_full(im), (w, h))
         return cache[im]
 
-    frames = {im: FrameEvidence(int(im), scale_K(Ks[im], (sx, sy)),
+    frames = {im: FrameEvidence(int(im), scale_K(Ks[im], (w / width, h / height)),
                                 np.asarray(cam_from_board[im], np.float64)) for im in im_ids}
     cap = Capture(get, frames, spec, w, h, w / 640.0)
     for stage in wrap([s for s in STAGES if s.when(cfg)], desc="board method"):

@@ -48,9 +48,8 @@ def predict_board(spec: BoardSpec, K: np.ndarray, cam_from_board: np.ndarray, wi
     Hs = S_ss @ H_img
     big = cv2.warpPerspective(tex.astype(np.float32) / 255.0, Hs, (width * s, height * s), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    ones = np.ones(tex.shape, np.float32)
-    cov = cv2.warpPerspective(ones, Hs, (width * s, height * s), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    cov = cv2.warpPerspective(np.ones(tex.shape, np.float32), Hs, (width * s, height * s),
+                              flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
     refl = cv2.resize(big, (width, height), interpolation=cv2.INTER_AREA)
     cov = cv2.resize(cov, (width, height), interpolation=cv2.INTER_AREA)
     with np.errstate(invalid="ignore", divide="ignore"):

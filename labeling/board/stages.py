@@ -41,10 +41,6 @@ def _dilate(m: np.ndarray, r: int, erode: bool = False) -> np.ndarray:
     return m.copy() if r <= 0 else (cv2.erode if erode else cv2.dilate)(m.astype(np.uint8), _disc(r)) > 0
 
 
-def _erode(m: np.ndarray, r: int) -> np.ndarray:
-    return _dilate(m, r, erode=True)
-
-
 def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
     """``mask`` less its 8-connected parts smaller than ``min_px`` pixels."""
     import cv2
@@ -52,8 +48,7 @@ def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
     if not mask.any():
         return mask
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_px
-    keep[0] = False
+    keep = (stats[:, cv2.CC_STAT_AREA] >= min_px) & (np.arange(n) > 0)
     return keep[lab]
 
 
@@ -65,6 +60,8 @@ class BoardSettings:
     """Settings of :func:`board`.
 
     Attributes:
+        denoise_px: frame and prediction are compared after a median filter of this side (px; 1: none;
+            <= 5): the speckle of path tracing and high ISO is heavy-tailed, no per-pixel tolerance fits.
         diff_rel: a pixel is the lit board when every channel is within this fraction of the local
             black-to-white contrast of the prediction (or ``diff_sigma`` noise sigmas, if larger).
         diff_sigma: noise sigmas (estimated per frame) of the same test.
@@ -74,7 +71,8 @@ class BoardSettings:
             the board's evidence STRONG.
     """
 
-    diff_rel: float = 0.10
+    denoise_px: int = 3
+    diff_rel: float = 0.08
     diff_sigma: float = 4.0
     shadow_range: tuple[float, float] = (0.30, 0.93)
     window_px: int = 5
@@ -84,6 +82,7 @@ def frame_votes(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, s: BoardSett
                 seed: int = 0) -> tuple[np.ndarray, dict]:
     """One frame's votes (H, W) uint8 from the board's prediction, and numbers for the report.
 
+    Frame and prediction are first median-filtered (``s.denoise_px``; the noise sigmas are those left).
     The photometric fit (:func:`.photometry.fit_photometry`) gives ``A * refl + C`` per channel; a
     pixel is the lit board where it lies within that prediction's sub-pixel envelope (to ``s.diff_rel``
     of the contrast), or the board in shadow where a ``window`` window of it is the prediction darkened
@@ -102,8 +101,9 @@ def frame_votes(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, s: BoardSett
     votes = np.full((H, W), NONE, np.uint8)
     sheet = cov > 0.999
     inner = cv2.erode(sheet.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    k3 = np.ones((3, 3), np.uint8)
-    flat = inner & (cv2.dilate(refl, k3) - cv2.erode(refl, k3) < 0.05)
+    flat = inner & (cv2.dilate(refl, np.ones((3, 3))) - cv2.erode(refl, np.ones((3, 3))) < 0.05)
+    if s.denoise_px > 1:  # the prediction alike, so that fine print is compared like with like
+        rgb, refl = (cv2.medianBlur(np.ascontiguousarray(x), min(int(s.denoise_px) | 1, 5)) for x in (rgb, refl))
     ph = fit_photometry(rgb, refl, flat, seed=seed)
     if ph is None:
         return votes, {"board_fit": False}
@@ -187,9 +187,8 @@ class HullSettings:
 
 
 def _spread(ids: list[int], n: int) -> list[int]:
-    if len(ids) <= n:
-        return list(ids)
-    return [ids[i] for i in np.unique(np.round(np.linspace(0, len(ids) - 1, n)).astype(int))]
+    pick = np.unique(np.round(np.linspace(0, len(ids) - 1, n)).astype(int))  # at most n, evenly spread
+    return list(ids) if len(ids) <= n else [ids[i] for i in pick]
 
 
 def carve_votes(cap: Capture, s: HullSettings, close_px: int = 0) -> HullGrid:
@@ -275,10 +274,11 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
     Each frame's plane (z = 0: the sheet and the table) near the hull's silhouette is predicted by
     ``s.partners`` other frames warped onto it (:func:`nerfpose.labeling.plane.predict_from_others`,
     leaving out where the hull hides the plane in them); ``on_plane`` records per pixel whether it
-    matches (within ``s.thr`` or 3.5 noise sigmas). A WEAK pixel that differs is not on the plane (a
-    dark surface that passes for a shadow on the paper): DIFF; one inside the silhouette that is not
-    confirmed may be object surface in a print tone: NONE. A NONE pixel off the sheet (the table)
-    that matches is STRONG where the prediction is textured, else WEAK; one that differs is DIFF.
+    matches (within ``s.thr`` or 3.5 noise sigmas). A board pixel (WEAK or STRONG) that differs is
+    not on the plane (a dark surface passing for a shadow, a texture meeting a print edge): DIFF; one
+    inside the silhouette not confirmed may be object surface in a print tone: NONE. A NONE pixel off
+    the sheet (the table) that matches is STRONG where the prediction is textured, else WEAK; one that
+    differs is DIFF.
     Reads ``votes``, ``silhouette``, ``report``; writes ``votes``, ``on_plane``."""
     import cv2
 
@@ -316,7 +316,8 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         ev.on_plane[sl] = np.where(near[sl] & (cnt >= 3), np.where(e < thr, 1, -1), 0)
         ok = ask[sl] & (cnt >= 3)
         v = ev.votes[sl]
-        refuted = ok & (e >= thr) & (v == WEAK)
+        said_board = (v == WEAK) | (v == STRONG)
+        refuted = near[sl] & (cnt >= 3) & (e >= thr) & said_board
         table = ok & (v == NONE)
         # a match is discriminative where the prediction varies over the window by more than half the
         # threshold (the table's grain): STRONG there, WEAK on a uniform table
@@ -324,7 +325,7 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         mu = cv2.blur(g, (5, 5))
         tex = np.sqrt(np.maximum(cv2.blur(g * g, (5, 5)) - mu * mu, 0.0)) > 0.5 * s.thr
         v[refuted] = DIFF
-        v[ev.silhouette[sl] & (v == WEAK) & (ev.on_plane[sl] != 1)] = NONE
+        v[ev.silhouette[sl] & said_board & ~refuted & (ev.on_plane[sl] != 1)] = NONE
         v[table] = np.where(e[table] < thr, np.where(tex[table], STRONG, WEAK), DIFF)
         n_ref += int(refuted.sum())
         n_tab += int(table.sum())
@@ -384,7 +385,7 @@ def colour(cap: Capture, s: ColourSettings) -> None:
         if not ev.silhouette.any():
             continue
         rgb = cap.get(im)
-        deep = _erode(ev.silhouette, cap.px(s.ring_px / 4)) & (ev.votes == DIFF)
+        deep = _dilate(ev.silhouette, cap.px(s.ring_px / 4), erode=True) & (ev.votes == DIFF)
         ring = _dilate(ev.silhouette, cap.px(s.ring_px)) & ~_dilate(ev.silhouette, cap.px(2))
         if ring.sum() >= 50:
             rings[im] = sample(rgb[ring], 20000)

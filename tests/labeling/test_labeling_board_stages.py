@@ -68,6 +68,26 @@ def test_frame_votes_strong_weak_diff():
     assert (votes[~sheet] == NONE).all()
 
 
+
+def test_frame_votes_denoise_keeps_speckled_board():
+    """Heavy-tailed speckle (a path tracer's few bright and dark samples) on the lit board: the median
+    filter (``denoise_px``) keeps it board, the per-pixel test alone does not."""
+    T = _view(90.0, 89.0, 350.0)
+    refl, cov = predict_board(SPEC, K, T, 320, 240)
+    rgb = _board_image(T).astype(np.int16)
+    rng = np.random.default_rng(3)
+    hit = rng.random(rgb.shape[:2]) < 0.04
+    rgb[hit] += rng.choice([-90, 90], int(hit.sum()))[:, None]
+    rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+    import cv2
+
+    away = cv2.erode((cov > 0.999).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    frac = {}
+    for d in (1, 3):
+        votes, _ = st.frame_votes(rgb, refl, cov, st.BoardSettings(denoise_px=d), 5)
+        frac[d] = ((votes == STRONG) | (votes == WEAK))[away].mean()
+    assert frac[3] > 0.95 and frac[1] < frac[3] - 0.03
+
 def _cube_capture(n_views: int = 8, size: int = 30, extra: dict | None = None) -> tuple[Capture, np.ndarray]:
     """A capture whose votes are those of a cube (``size`` mm, on the board's centre) seen from
     ``n_views`` views: the cube's silhouette DIFF, the rest STRONG; ``extra``: {view: (H, W) bool}
@@ -148,11 +168,14 @@ def test_plane_refutes_what_moves_against_the_print():
     cap = Capture(imgs.__getitem__, frames, SPEC, 320, 240, 0.5)
     in_shadow = hit & (xy[..., 0] > 105) & (xy[..., 0] < 135) & (xy[..., 1] > 65) & (xy[..., 1] < 95)
     weak0 = frames[0].votes == WEAK  # (on the pattern a surface would not reproduce the print)
-    assert (weak0 | (frames[0].votes == STRONG))[fake].mean() > 0.8  # the frame alone: a shadow
+    assert (weak0 | (frames[0].votes == STRONG))[fake].mean() > 0.6  # the frame alone: mostly a shadow
     assert weak0[fake].sum() > 100 and weak0[in_shadow].sum() > 100
+    strong_fake = fake & ~weak0  # said STRONG: a surface texture meeting a print edge, refuted by the others
+    frames[0].votes[strong_fake] = STRONG
     st.plane(cap, st.PlaneSettings(partners=4, reach_px=400))
     v0 = frames[0].votes
     assert (v0[fake & weak0] == DIFF).mean() > 0.8
+    assert (v0[strong_fake] == DIFF).mean() > 0.7  # (its rim matches within the one-pixel tolerance)
     assert (v0[in_shadow & weak0] == DIFF).mean() < 0.1
 
 

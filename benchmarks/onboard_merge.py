@@ -1,6 +1,7 @@
 """Up + down onboarding captures merged into one model (nerfpose.reconstruct.onboard) against the up capture alone.
 
-Per object (the built-in ``box`` and the YCB banana of ../shared/data, both with a distinct underside):
+Per object (the built-in ``box`` and the YCB banana and scissors of ../shared/data, each with a distinct
+underside):
 two synthetic captures of the same object (nerfpose.synth.generate: ``--frames`` hemisphere frames each,
 the second ``flip``: resting on another stable face), written as BOP onboarding sequences
 ``onboarding_static/obj_000001_up|down`` with their exact masks and camera poses, then
@@ -19,7 +20,7 @@ the second ``flip``: resting on another stable face), written as BOP onboarding 
   frames take no part in it): median and max rotation (deg) and translation (% diameter), symmetry-aware;
 * wall and CPU seconds (one process; the load average before / after is printed with them).
 
-    OMP_NUM_THREADS=1 python benchmarks/onboard_merge.py [--objects box banana] [--frames 20] [--size 320x240]
+    OMP_NUM_THREADS=1 python benchmarks/onboard_merge.py [--objects box banana scissors] [--frames 20] [--size 320x240]
         [--iters 400] [--single-iters 250] [--seed 0] [--work DIR] [--record "onboard_merge"]
 """
 
@@ -50,6 +51,7 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 OBJECTS = {
     "box": dict(object="box"),
     "banana": dict(object=str(SHARED / "ycb_textured_meshes_pybullet" / "YcbBanana"), mesh_units="m"),
+    "scissors": dict(object=str(SHARED / "ycb_textured_meshes_pybullet" / "YcbScissors"), mesh_units="m"),
 }
 UNDERSIDE_FRAC = 0.2
 
@@ -93,7 +95,7 @@ def underside_distance(gt_v, gt_f, gt_board_from_obj, v, f, n: int = 30000) -> f
 
 def run_object(name: str, work: Path, args) -> dict | None:
     spec = OBJECTS[name]
-    if name == "banana" and not Path(spec["object"]).exists():
+    if name != "box" and not Path(spec["object"]).exists():
         print(f"skip {name}: {spec['object']} absent")
         return None
     w, h = args.size
@@ -196,7 +198,7 @@ def table(rows: list[dict], args) -> str:
                  f"capture) to the model's surface. Load average before -> after on "
                  f"{os.cpu_count()} cores: {loads}. Tuning: the registration's tie rule (`ambiguity_rel`, the "
                  f"`tie_break` choice) was set looking at the box capture of seed 0 (tuning data for it); nothing "
-                 f"was tuned on the banana.")
+                 f"was tuned on the banana or the scissors.")
     return "\n".join(lines)
 
 

@@ -192,11 +192,42 @@ def _nocs_path(scene_dir: Path, nocs_dir: str, im_id: int, gt_id: int) -> Path:
     return p
 
 
-def scene_dirs(root: Path, split: str, scene_ids: list[int] | None = None) -> list[Path]:
-    """Scene folders of a split (all numeric sub-folders, or the given ids)."""
+#: Scene numbers of onboarding sequences in a training bank's keys (``SampleBank.keys``).
+ONBOARDING_SCENE_NUMBERS = {"up": 1, "down": 2, "dynamic": 3}
+
+
+def scene_number(sdir: Path) -> int:
+    """The scene id of a scene folder: its number, or for a BOP onboarding sequence
+    (``onboarding_static/obj_IIIIII_up|down``, ``onboarding_dynamic/obj_IIIIII``) 1 / 2 / 3 by side."""
+    sdir = Path(sdir)
+    if sdir.name.isdigit():
+        return int(sdir.name)
+    from nerfpose.datasets.onboarding import parse_sequence_name
+
+    return ONBOARDING_SCENE_NUMBERS[parse_sequence_name(sdir)[1]]
+
+
+def scene_dirs(root: Path, split: str, scene_ids: list[int] | None = None, obj_id: int | None = None) -> list[Path]:
+    """Scene folders of a split (all numeric sub-folders, or the given ids). A BOP onboarding split
+    (``onboarding_static`` / ``onboarding_dynamic``) gives the sequences of ``obj_id`` (all objects'
+    when None): so ``nerfpose train OUT --split onboarding_static --images-root ROOT`` trains on a merged
+    reconstruction's up and down sequences."""
+    from nerfpose.datasets.onboarding import DYNAMIC, STATIC, parse_sequence_name
+
     d = Path(root) / split
     if not d.is_dir():
         raise InputError("split folder not found", file=d)
+    if split in (STATIC, DYNAMIC):
+        out = []
+        for p in sorted(d.iterdir()):
+            if not p.is_dir():
+                continue
+            oid, side = parse_sequence_name(p)
+            if (obj_id is None or oid == obj_id) and (not scene_ids or ONBOARDING_SCENE_NUMBERS[side] in scene_ids):
+                out.append(p)
+        if not out:
+            raise InputError(f"no onboarding sequence of object {obj_id}", file=d, field="obj_id")
+        return out
     if scene_ids:
         return [bop_io.scene_path(root, split, s) for s in scene_ids]
     return sorted(p for p in d.iterdir() if p.is_dir() and p.name.isdigit())
@@ -226,8 +257,8 @@ def load_split(root, split: str, obj_id: int, spec: CropSpec, scene_ids: list[in
     C = spec.ctx_size
     rgbs, masks, nocss, valids, poses, Ks, keys, squares, bgs = [], [], [], [], [], [], [], [], []
     rng = np.random.default_rng(0)
-    for sdir in scene_dirs(root, split, scene_ids):
-        scene_id = int(sdir.name)
+    for sdir in scene_dirs(root, split, scene_ids, obj_id):
+        scene_id = scene_number(sdir)
         idir = image_scene_dir(sdir, split, images_root)
         infos = bop_io.load_scene_gt_info(sdir / "scene_gt_info.json")
         cams = bop_io.load_scene_camera((sdir if (sdir / "scene_camera.json").is_file() else idir)

@@ -196,39 +196,23 @@ class LossWeights:
     l3: float = 0.5
 
 
-def _masked_mean(x, m, eps: float = 1.0):
-    """Sum of ``x`` (B, C, H, W) over the mask ``m`` (B, 1, H, W) divided by the masked pixel count."""
-    return (x * m).sum() / (m.sum() + eps)
+def _masked_sums(x, m, per_sample: bool):
+    """``(x * m)`` summed and ``m`` counted over everything, or per sample ((B,) each)."""
+    if per_sample:
+        return (x * m).flatten(1).sum(1), m.flatten(1).sum(1)
+    return (x * m).sum(), m.sum()
 
 
-def regression_loss(mask_logit, nocs_pred, mask_gt, nocs_gt, weights: LossWeights = LossWeights(),
-                    grad_scale: float | None = None, nocs_valid=None, nocs_norm: str = "l2") -> dict:
-    """The paper's loss (``nocs_norm="l2"``, the default).
-
-    Args:
-        mask_logit: (B, 1, H, W) predicted mask logits (the mask probability is ``sigmoid``).
-        nocs_pred: (B, 3, H, W) predicted NOCS in [0, 1].
-        mask_gt: (B, 1, H, W) float {0, 1} visible mask.
-        nocs_gt: (B, 3, H, W) target NOCS in [0, 1].
-        weights: :class:`LossWeights`.
-        grad_scale: factor on finite differences (default ``W``).
-        nocs_valid: optional (B, 1, H, W) mask of valid NOCS targets (default ``mask_gt``).
-        nocs_norm: ``"l2"`` (the paper: squared error summed over the 3 channels) or ``"l1"`` (absolute
-            error summed over the channels, an option; the grad and normal terms are unchanged).
-    Returns:
-        dict of scalar tensors: ``loss, mask, mse, grad, normal``.
-    """
+def _nocs_terms(nocs_pred, nocs_gt, m, gs: float, nocs_norm: str, per_sample: bool = False):
+    """The NOCS loss terms (mse, grad, normal) of :func:`regression_loss`: scalars (masked means over the
+    batch), or with ``per_sample`` (B,) masked means per sample and (B,) pixel counts of each term's mask
+    (for a pixel-weighted mean over samples, which equals the batch's masked mean)."""
     import torch
 
-    mask_logit = mask_logit.float()
-    nocs_pred = nocs_pred.float()
-    m = (mask_gt if nocs_valid is None else nocs_valid).float()
-    gs = float(nocs_pred.shape[-1] if grad_scale is None else grad_scale)
-    l_mask = torch.mean((torch.sigmoid(mask_logit) - mask_gt.float()) ** 2)
     if nocs_norm == "l2":
-        l_mse = _masked_mean(((nocs_pred - nocs_gt) ** 2).sum(1, keepdim=True), m)
+        e = ((nocs_pred - nocs_gt) ** 2).sum(1, keepdim=True)
     elif nocs_norm == "l1":
-        l_mse = _masked_mean((nocs_pred - nocs_gt).abs().sum(1, keepdim=True), m)
+        e = (nocs_pred - nocs_gt).abs().sum(1, keepdim=True)
     else:
         raise ValueError(f"nocs_norm must be 'l2' or 'l1', got {nocs_norm!r}")
 
@@ -242,8 +226,6 @@ def regression_loss(mask_logit, nocs_pred, mask_gt, nocs_gt, weights: LossWeight
     my = m[..., 1:, :] * m[..., :-1, :]
     gxp, gxt = dx(nocs_pred), dx(nocs_gt)
     gyp, gyt = dy(nocs_pred), dy(nocs_gt)
-    l_grad = (_masked_mean(((gxp - gxt) ** 2).sum(1, keepdim=True), mx)
-              + _masked_mean(((gyp - gyt) ** 2).sum(1, keepdim=True), my))
     # Normals on the common (H-1, W-1) grid, per NOCS channel: n = [dx o, dy o, -1].
     mn = mx[..., :-1, :] * my[..., :, :-1]
 
@@ -252,7 +234,64 @@ def regression_loss(mask_logit, nocs_pred, mask_gt, nocs_gt, weights: LossWeight
         return torch.stack([gx, gy, -torch.ones_like(gx)], dim=2)  # (B, 3ch, 3, H-1, W-1)
 
     cos = torch.nn.functional.cosine_similarity(normal(gxp, gyp), normal(gxt, gyt), dim=2, eps=1e-8)
-    l_normal = _masked_mean(((1 - cos) ** 2).mean(1, keepdim=True), mn)
+    parts = [(e, m), (((gxp - gxt) ** 2).sum(1, keepdim=True), mx), (((gyp - gyt) ** 2).sum(1, keepdim=True), my),
+             (((1 - cos) ** 2).mean(1, keepdim=True), mn)]
+    sums = [_masked_sums(x, mm, per_sample) for x, mm in parts]
+    means = [s / (n + 1.0) for s, n in sums]
+    l_mse, l_grad, l_normal = means[0], means[1] + means[2], means[3]
+    if not per_sample:
+        return l_mse, l_grad, l_normal
+    return (l_mse, l_grad, l_normal), sums[0][1]
+
+
+def regression_loss(mask_logit, nocs_pred, mask_gt, nocs_gt, weights: LossWeights = LossWeights(),
+                    grad_scale: float | None = None, nocs_valid=None, nocs_norm: str = "l2",
+                    nocs_alt=None, alt_weight: float = 0.2) -> dict:
+    """The paper's loss (``nocs_norm="l2"``, the default).
+
+    Args:
+        mask_logit: (B, 1, H, W) predicted mask logits (the mask probability is ``sigmoid``).
+        nocs_pred: (B, 3, H, W) predicted NOCS in [0, 1].
+        mask_gt: (B, 1, H, W) float {0, 1} visible mask.
+        nocs_gt: (B, 3, H, W) target NOCS in [0, 1].
+        weights: :class:`LossWeights`.
+        grad_scale: factor on finite differences (default ``W``).
+        nocs_valid: optional (B, 1, H, W) mask of valid NOCS targets (default ``mask_gt``).
+        nocs_norm: ``"l2"`` (the paper: squared error summed over the 3 channels) or ``"l1"`` (absolute
+            error summed over the channels, an option; the grad and normal terms are unchanged).
+        nocs_alt: optional (K, B, 3, H, W) other targets of the same pixels: the target under the
+            object's near symmetries (:mod:`nerfpose.regress.symmetry`). Each sample's NOCS term is then
+            ``(min over {target, alternatives} + alt_weight * target's) / (1 + alt_weight)``: the
+            network may commit to either of two targets its input cannot yet tell apart (a plain
+            regression predicts their middle, a squashed object), while ``alt_weight`` keeps pulling
+            it to the true one. Samples are weighted by their valid pixels (as the batch mean is).
+    Returns:
+        dict of scalar tensors: ``loss, mask, mse, grad, normal``; with ``nocs_alt`` also ``alt``,
+        the fraction of samples whose best target was an alternative.
+    """
+    import torch
+
+    mask_logit = mask_logit.float()
+    nocs_pred = nocs_pred.float()
+    m = (mask_gt if nocs_valid is None else nocs_valid).float()
+    gs = float(nocs_pred.shape[-1] if grad_scale is None else grad_scale)
+    l_mask = torch.mean((torch.sigmoid(mask_logit) - mask_gt.float()) ** 2)
+    out = {}
+    if nocs_alt is None or len(nocs_alt) == 0:
+        l_mse, l_grad, l_normal = _nocs_terms(nocs_pred, nocs_gt, m, gs, nocs_norm)
+    else:
+        terms, n_px = [], None
+        for tgt in [nocs_gt, *nocs_alt]:
+            t, n_px = _nocs_terms(nocs_pred, tgt.float(), m, gs, nocs_norm, per_sample=True)
+            terms.append(torch.stack(t))  # (3, B)
+        T = torch.stack(terms)  # (1 + K, 3, B)
+        lw = torch.tensor([weights.l1, weights.l2, weights.l3], device=T.device, dtype=T.dtype)
+        best = (T * lw.view(1, 3, 1)).sum(1).argmin(0)  # (B,)
+        sel = T.gather(0, best.view(1, 1, -1).expand(1, 3, -1))[0]  # (3, B)
+        comb = (sel + alt_weight * T[0]) / (1.0 + alt_weight)
+        w = n_px / (n_px.sum() + 1.0)
+        l_mse, l_grad, l_normal = ((comb * w.view(1, -1)).sum(1))
+        out["alt"] = (best > 0).float().mean()
     l_nocs = weights.l1 * l_mse + weights.l2 * l_grad + weights.l3 * l_normal
     loss = weights.w1 * l_mask + weights.w2 * l_nocs
-    return {"loss": loss, "mask": l_mask, "mse": l_mse, "grad": l_grad, "normal": l_normal}
+    return {"loss": loss, "mask": l_mask, "mse": l_mse, "grad": l_grad, "normal": l_normal, **out}

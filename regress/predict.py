@@ -74,6 +74,14 @@ class Regressor:
         # (a checkpoint without a mesh can still run plain PnP without refinement)
         self.mask_renderer = make_mask_renderer(mask_renderer, self.vertices, self.faces, render_threads) \
             if len(self.faces) else None
+        self.chooser, self.sym_inverse = None, []
+        syms = [np.asarray(d["T"], np.float64) for d in ck.get("near_symmetries") or []]
+        if syms and "model_colors" in ck and len(self.faces):
+            from nerfpose.regress.symmetry import NearSymmetry, SymmetryChooser, nocs_symmetry_affines
+
+            self.chooser = SymmetryChooser(self.vertices, self.faces, ck["model_colors"].numpy(), syms, render_threads)
+            inv = [NearSymmetry(T=np.linalg.inv(T), residual=0.0, axis=-1) for T in syms]
+            self.sym_inverse = nocs_symmetry_affines(inv, self.mapping.offset_mm, self.mapping.scale_mm)
         self.refine_renderer = None
         if refine:
             if refine_model is not None:
@@ -111,17 +119,47 @@ class Regressor:
         return [(mp[i], nc[i], affs[i]) for i in range(len(boxes))]
 
     def solve(self, mask_prob, nocs, crop_from_image, K, cfg: SolverConfig,
-              refine: RefineConfig | None = None) -> PoseResult | None:
-        """NeRF-PnP (or PnP) on one crop's outputs, then (``refine`` given and a refine renderer loaded)
+              refine: RefineConfig | None = None, rgb: np.ndarray | None = None) -> PoseResult | None:
+        """NeRF-PnP (or PnP) on one crop's outputs; then, for a checkpoint trained with near symmetries
+        and given the image ``rgb`` (H, W, 3), the pose or one of its look-alikes by the model's colours
+        (:class:`~nerfpose.regress.symmetry.SymmetryChooser`; the NOCS map turned to match, the scores in
+        ``info["near_symmetry"]``); then (``refine`` given and a refine renderer loaded)
         :func:`~nerfpose.regress.refine.refine_pose`; its figures go into ``info["refine"]``."""
         Kc = crop_K(K, crop_from_image)
         res = solve_pose(mask_prob, nocs, Kc, self.mapping, cfg, self.mask_renderer)
+        if res is not None and self.chooser is not None and rgb is not None:
+            nocs = self._choose_look_alike(res, mask_prob, nocs, crop_from_image, K, cfg.mask_threshold, rgb)
         if res is None or refine is None or self.refine_renderer is None:
             return res
         rr = refine_pose(res.R, res.t, mask_prob, nocs, Kc, self.mapping, self.refine_renderer, refine)
         res.R, res.t = rr.R, rr.t
         res.info["refine"] = {"energy0": rr.energy0, "energy": rr.energy, "iterations": rr.iterations, **rr.info}
         return res
+
+
+    def _choose_look_alike(self, res: PoseResult, mask_prob, nocs, crop_from_image, K, threshold: float,
+                           rgb: np.ndarray) -> np.ndarray:
+        """Replace ``res``'s pose by its best-coloured look-alike (in place); the NOCS map to go on with."""
+        from nerfpose.regress.data import warp
+
+        n, S = nocs.shape[0], self.spec.crop_size
+        k = float(crop_from_image[0, 0])  # n / side
+        side = n / k
+        x0 = 0.5 - (float(crop_from_image[0, 2]) + 0.5) / k
+        y0 = 0.5 - (float(crop_from_image[1, 2]) + 0.5) / k
+        A = crop_affine(x0 + (side - 1) / 2.0, y0 + (side - 1) / 2.0, side, S)  # the same square at S x S px
+        crop = warp(rgb, A, S).astype(np.float64)
+        mask = cv2.resize((np.asarray(mask_prob) >= threshold).astype(np.uint8), (S, S),
+                          interpolation=cv2.INTER_NEAREST) > 0
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = res.R, res.t
+        j, Tj, scores = self.chooser.choose(T, crop, crop_K(K, A), mask)
+        res.info["near_symmetry"] = {"chosen": j, "scores": [round(s, 4) for s in scores]}
+        if j == 0:
+            return nocs
+        res.R, res.t = Tj[:3, :3].copy(), Tj[:3, 3].copy()
+        M, b = self.sym_inverse[j - 1]
+        return (np.asarray(nocs, np.float64) @ M.T + b).astype(np.float32)
 
 
 @dataclass
@@ -279,7 +317,7 @@ def predict(cfg: PredictConfig, progress: Callable[[int, int], None] | None = No
             outs = regs[oid].regress(rgb, [d.bbox for d in ds])
             for d, (mp, nc, A) in zip(ds, outs):
                 ts, cs = time.perf_counter(), time.process_time()
-                res = regs[oid].solve(mp, nc, A, K, cfg.solver, cfg.refine_cfg if cfg.refine else None)
+                res = regs[oid].solve(mp, nc, A, K, cfg.solver, cfg.refine_cfg if cfg.refine else None, rgb=rgb)
                 solver_ms.append(1e3 * (time.perf_counter() - ts))
                 solver_cpu_ms.append(1e3 * (time.process_time() - cs))
                 if cfg.coco:

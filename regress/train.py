@@ -21,7 +21,9 @@ Two files per object (``torch.save`` dicts, read with ``weights_only=True``):
   ``dataset`` (root, name, split), ``config``, ``model_vertices`` (float32) / ``model_faces`` (int32):
   the object mesh in the NOCS frame, mm, for the solver's mask renders, decimated to at most
   ``mesh_max_faces`` faces; ``model_path`` and ``model_sha256`` of the full mesh file, ``diameter``,
-  ``log`` (rows of the CSV log).
+  ``log`` (rows of the CSV log), ``near_symmetries`` (list of ``{"T": 4x4 obj_from_obj mm, "residual"}``:
+  the half-turns the loss allowed, ``TrainConfig.near_symmetry``; empty for most trainings) and, with
+  any, ``model_colors`` (uint8, the solver mesh's vertex colours, for ``predict``'s look-alike check).
 - ``resume_obj_XXXXXX.pt`` (for ``--resume`` only): float32 model, optimizer state, step, elapsed time,
   log, and the object id / crop size it was trained for.
 """
@@ -57,13 +59,14 @@ from nerfpose.regress.data import (
 )
 from nerfpose.regress.functional import LossWeights, NocsMapping, regression_loss
 from nerfpose.regress.model import DEFAULT_DECODER, PoseRegressor, normalise
+from nerfpose.regress.symmetry import nocs_symmetry_affines, training_symmetries
 
 log = logging.getLogger(__name__)
 
 CKPT_FORMAT = "nerfpose-regressor-2"
 RESUME_FORMAT = "nerfpose-regressor-resume-2"
 _OLD_FORMATS = ("nerfpose-regressor-1",)
-LOG_FIELDS = ("step", "elapsed_s", "lr", "loss", "mask", "mse", "grad", "normal", "s_per_step", "n_novel")
+LOG_FIELDS = ("step", "elapsed_s", "lr", "loss", "mask", "mse", "grad", "normal", "s_per_step", "n_novel", "alt")
 
 
 @dataclass
@@ -118,6 +121,16 @@ class TrainConfig:
     """Pool entries re-rendered after every step (a mesh render each); 0 = the pool is rendered
     once before training and reused (a pre-rendered bank: no renders in the loop)."""
     novel_max_view_deg: float = 25.0
+    near_symmetry: str = "auto"
+    """Let the NOCS loss commit to a near-symmetric look-alike target (:mod:`nerfpose.regress.symmetry`,
+    ``regression_loss(nocs_alt=...)``): "auto" when the training scenes see the object from opposite
+    sides (up + down captures, ``symmetry.two_sided``) and a half-turn of the model within
+    ``near_symmetry_tol`` maps views onto others; "on": every such half-turn; "off": never (the plain
+    loss). With any, the checkpoint keeps them and the model's colours for ``predict``'s look-alike check."""
+    near_symmetry_tol: float = 0.02
+    """Largest mean surface distance (fraction of the diameter) of a half-turn counted as a near symmetry."""
+    near_symmetry_weight: float = 0.2
+    """Weight of the true target beside the best of the look-alikes (``regression_loss``'s ``alt_weight``)."""
     device: str = "auto"
     threads: int = 0
     amp: str = "auto"
@@ -239,17 +252,41 @@ def compact_state(net: torch.nn.Module, dtype: str) -> dict:
             for k, v in net.state_dict().items()}
 
 
-def solver_mesh(verts: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """(V, 3) float32 mm, (F, 3) int32: the mesh, quadric-decimated to ``max_faces`` when larger."""
+def solver_mesh(verts: np.ndarray, faces: np.ndarray, max_faces: int,
+                colours: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(V, 3) float32 mm, (F, 3) int32, (V, 3) uint8 vertex colours or None: the mesh (and its colours),
+    quadric-decimated to ``max_faces`` when larger."""
     if max_faces > 0 and len(faces) > max_faces:
         import open3d as o3d
 
         m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(verts, np.float64)),
                                       o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
+        if colours is not None:
+            m.vertex_colors = o3d.utility.Vector3dVector(np.asarray(colours, np.float64)[:, :3] / 255.0)
         m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
         verts, faces = np.asarray(m.vertices), np.asarray(m.triangles)
+        if colours is not None:
+            colours = np.asarray(m.vertex_colors) * 255.0 if m.has_vertex_colors() else None
         log.info("solver mesh decimated to %d faces", len(faces))
-    return np.asarray(verts, np.float32), np.asarray(faces, np.int32)
+    if colours is not None:
+        colours = np.clip(np.round(np.asarray(colours, np.float64)[:, :3]), 0, 255).astype(np.uint8)
+    return np.asarray(verts, np.float32), np.asarray(faces, np.int32), colours
+
+
+def mesh_vertex_colours(mesh) -> np.ndarray | None:
+    """(V, 3) uint8 vertex colours of a trimesh mesh (a UV texture sampled at the vertices), or None."""
+    vis = getattr(mesh, "visual", None)
+    if vis is None:
+        return None
+    try:
+        if getattr(vis, "kind", None) == "texture":
+            vis = vis.to_color()
+        if getattr(vis, "kind", None) not in ("vertex", "face"):
+            return None
+        vc = np.asarray(vis.vertex_colors)
+    except Exception:  # noqa: BLE001 - trimesh raises many types on odd materials
+        return None
+    return vc[:, :3].astype(np.uint8) if vc.ndim == 2 and len(vc) == len(mesh.vertices) else None
 
 
 def _sha256(path: Path) -> str:
@@ -327,19 +364,37 @@ def sample_batch(bank: SampleBank, pool: SampleBank | None, cfg: TrainConfig,
     return batch, n_nov
 
 
+def symmetric_targets(nocs: torch.Tensor, valid: torch.Tensor,
+                      affines: list[tuple[np.ndarray, np.ndarray]]) -> torch.Tensor | None:
+    """(K, B, 3, H, W) targets of NOCS maps ``nocs`` (B, 3, H, W) under K NOCS affines
+    (:func:`nerfpose.regress.symmetry.nocs_symmetry_affines`), clamped to [0, 1], 0 outside ``valid``
+    (B, 1, H, W); None without affines."""
+    if not affines:
+        return None
+    outs = []
+    for M, b in affines:
+        Mt = torch.as_tensor(M, dtype=nocs.dtype, device=nocs.device)
+        bt = torch.as_tensor(b, dtype=nocs.dtype, device=nocs.device)
+        outs.append((torch.einsum("ij,bjhw->bihw", Mt, nocs) + bt.view(1, 3, 1, 1)).clamp(0, 1) * valid)
+    return torch.stack(outs)
+
+
 def train_step(net: torch.nn.Module, opt: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
                weights: LossWeights, cfg: TrainConfig, device: torch.device, bf16: bool,
-               params=None) -> dict[str, torch.Tensor]:
+               params=None, nocs_affines: list | None = None) -> dict[str, torch.Tensor]:
     """One optimisation step on ``batch`` (forward in bf16 autocast when ``bf16``, the loss in float32,
     backward, gradient clipping of ``params`` (default ``net``'s), ``opt.step()``). Returns the loss terms.
-    ``net`` may be a wrapper (``torch.compile``, DDP) of the module whose parameters ``opt`` holds."""
+    ``net`` may be a wrapper (``torch.compile``, DDP) of the module whose parameters ``opt`` holds.
+    ``nocs_affines``: the near symmetries' NOCS affines the loss may commit to (:func:`symmetric_targets`)."""
     x = normalise(batch["rgb"]).to(device)
     if cfg.channels_last:
         x = x.contiguous(memory_format=torch.channels_last)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
         mask_logit, nocs = net(x)
-    losses = regression_loss(mask_logit, nocs, batch["mask"].to(device), batch["nocs"].to(device),
-                             weights, nocs_valid=batch["valid"].to(device), nocs_norm=cfg.nocs_norm)
+    tgt, valid = batch["nocs"].to(device), batch["valid"].to(device)
+    losses = regression_loss(mask_logit, nocs, batch["mask"].to(device), tgt, weights, nocs_valid=valid,
+                             nocs_norm=cfg.nocs_norm, nocs_alt=symmetric_targets(tgt, valid, nocs_affines or []),
+                             alt_weight=cfg.near_symmetry_weight)
     opt.zero_grad(set_to_none=True)
     losses["loss"].backward()
     if cfg.grad_clip > 0:
@@ -379,7 +434,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
     spec = cfg.spec
 
     t_load = time.perf_counter()
-    scenes = scene_dirs(root, cfg.split, cfg.scene_ids)
+    scenes = scene_dirs(root, cfg.split, cfg.scene_ids, cfg.obj_id)
     mapping = find_nocs_mapping(root, scenes[0], cfg.obj_id, cfg.nocs_mapping)
     bank = load_split(root, cfg.split, cfg.obj_id, spec, cfg.scene_ids, cfg.nocs_dir, cfg.mask_dir,
                       images_root=cfg.images_root)
@@ -394,6 +449,11 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
             diameter = infos[cfg.obj_id].diameter
     log.info("loaded %d instances of object %d in %.1f s (%s, %d threads, bf16 %s)", len(bank), cfg.obj_id,
              time.perf_counter() - t_load, device, threads, bf16)
+    syms, sym_info = training_symmetries(cfg.near_symmetry, verts, np.asarray(mesh.faces), bank.cam_from_obj,
+                                         np.array([k[0] for k in bank.keys]), cfg.near_symmetry_tol)
+    sym_affines = nocs_symmetry_affines(syms, mapping.offset_mm, mapping.scale_mm)
+    if syms:
+        log.info("near symmetries in the loss: %s", sym_info["candidates"])
     novel = _novel_renderer(cfg, bank, mapping, mesh) if cfg.novel_views else None
     pool = None
     if novel is not None:
@@ -437,13 +497,17 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
             f = max(f, el / cfg.time_budget_s)
         return min(f, 1.0)
 
-    sverts, sfaces = solver_mesh(verts, np.asarray(mesh.faces), cfg.mesh_max_faces)
+    sverts, sfaces, scolours = solver_mesh(verts, np.asarray(mesh.faces), cfg.mesh_max_faces,
+                                           mesh_vertex_colours(mesh) if syms else None)
     meta = {"obj_id": int(cfg.obj_id), "crop_size": int(cfg.crop_size), "config": _cfg_json(cfg), "arch": net.arch}
     model_meta = {
         **meta, "format": CKPT_FORMAT, "pad": float(cfg.pad), "ctx_factor": float(cfg.ctx_factor),
         "nocs_mapping": mapping.to_json(), "dataset": {"root": str(root.resolve()), "name": root.name, "split": cfg.split},
         "model_vertices": torch.from_numpy(sverts), "model_faces": torch.from_numpy(sfaces), "diameter": diameter,
-        "model_path": str(model_path.resolve()), "model_sha256": _sha256(model_path)}
+        "model_path": str(model_path.resolve()), "model_sha256": _sha256(model_path),
+        "near_symmetries": [{"T": s.T.tolist(), "residual": float(s.residual)} for s in syms]}
+    if scolours is not None:
+        model_meta["model_colors"] = torch.from_numpy(scolours)
 
     def save_all(done: bool) -> None:
         if not dd.is_main:
@@ -472,7 +536,8 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
         ramp = min(1.0, frac / cfg.loss_ramp) if cfg.loss_ramp > 0 else 1.0
         weights = replace(cfg.weights, l2=cfg.weights.l2 * ramp, l3=cfg.weights.l3 * ramp)
         batch, n_nov = sample_batch(bank, pool, cfg, g, dd.shard(cfg.batch_size))
-        losses = train_step(fwd, opt, batch, weights, cfg, device, bf16, params=net.parameters())
+        losses = train_step(fwd, opt, batch, weights, cfg, device, bf16, params=net.parameters(),
+                            nocs_affines=sym_affines)
         step += 1
         for k, v in losses.items():
             acc[k] = acc.get(k, 0.0) + float(v.detach())
@@ -509,7 +574,7 @@ def train(cfg: TrainConfig, progress: Callable[[dict], None] | None = None) -> d
     return {"checkpoint": str(ck_path), "resume_checkpoint": str(rs_path), "steps": step, "elapsed_s": elapsed, "instances": n_real,
             "novel_views": pool is not None, "median_s_per_step": float(np.median(sps)) if sps else float("nan"),
             "final_loss": rows[-1]["loss"] if rows else float("nan"), "device": str(device), "threads": threads,
-            "loop_cpu_s": time.process_time() - cpu0, "arch": net.arch,
+            "loop_cpu_s": time.process_time() - cpu0, "arch": net.arch, "near_symmetry": sym_info,
             "bf16": bf16, "rank": dd.rank, "world_size": dd.world}
 
 

@@ -18,7 +18,7 @@ import os
 # Defaults as in nerfpose.regress.train.TrainConfig (not imported here: --help stays torch-free).
 _D = {"lr": 2e-3, "schedule": "onecycle", "grad_clip": 1.0, "loss_ramp": 0.3, "nocs_norm": "l1",
       "weights_dtype": "float16", "novel_frac": 0.75, "novel_pool": 512, "batch_size": 16, "novel_per_step": 8,
-      "backbone": "resnet34"}
+      "backbone": "resnet34", "near_symmetry": "auto", "near_symmetry_tol": 0.02, "near_symmetry_weight": 0.2}
 _DECODER = "256,128,64,64"  # TrainConfig.decoder_channels
 
 
@@ -90,6 +90,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="augmentation preset (regress.data.AUGMENT_PRESETS): capture (the defaults), scene "
                              "(also light, tone, highlight and blur jitter, fewer of the capture's own backgrounds: "
                              "for test images in other scenes) or occluded (heavier occluders: more often, larger)")
+    parser.add_argument("--near-symmetry", choices=("auto", "on", "off"), default=_D["near_symmetry"],
+                        help="let the NOCS loss commit to a near-symmetric look-alike target (regress/symmetry.py): "
+                             "auto = when the views see the object from opposite sides (up + down captures)")
+    parser.add_argument("--near-symmetry-tol", type=float, default=_D["near_symmetry_tol"], metavar="FRAC",
+                        help="largest mean surface distance of a near symmetry, fraction of the diameter")
+    parser.add_argument("--near-symmetry-weight", type=float, default=_D["near_symmetry_weight"], metavar="W",
+                        help="weight of the true target beside the best look-alike")
     parser.add_argument("--loss-weights", default="1,1,1,0.1,0.5", help="w1,w2,l1,l2,l3 of the loss")
     parser.add_argument("--pretrained", default=None, help="local torchvision resnet34 ImageNet weights file")
     parser.add_argument("--checkpoint-every", type=float, default=120.0, metavar="S")
@@ -120,7 +127,8 @@ def config_from_args(args):
         novel_views=not args.no_novel_views, novel_frac=args.novel_frac, device=args.device, threads=args.threads,
         amp=args.amp, channels_last=not args.no_channels_last, pretrained=args.pretrained,
         weights=LossWeights(*w), checkpoint_every_s=args.checkpoint_every, resume=args.resume,
-        keep_resume=not args.drop_resume, seed=args.seed,
+        keep_resume=not args.drop_resume, seed=args.seed, near_symmetry=args.near_symmetry,
+        near_symmetry_tol=args.near_symmetry_tol, near_symmetry_weight=args.near_symmetry_weight,
         augment=AugmentConfig(**AUGMENT_PRESETS[args.augment]))
 
 

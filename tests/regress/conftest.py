@@ -52,13 +52,15 @@ def _colour_image(mesh, out, bg):
 
 
 def make_tiny_dataset(root: Path, n_train: int = 12, n_test: int = 4, width: int = 160, height: int = 120,
-                      seed: int = 0) -> dict:
-    """Write a BOP dataset (train/000001, test/000001, models/, nocs_info.json) under ``root``."""
+                      seed: int = 0, mesh=None, below: bool = False) -> dict:
+    """Write a BOP dataset (train/000001, test/000001, models/, nocs_info.json) under ``root``: of
+    ``mesh`` (default :func:`make_object_mesh`), seen from above, or with ``below`` from below (as the
+    down capture of an object turned over sees it)."""
     from nerfpose.regress.functional import NocsMapping, encode_nocs_png
     from nerfpose.render import MeshRenderer
 
     rng = np.random.default_rng(seed)
-    mesh = make_object_mesh(seed)
+    mesh = make_object_mesh(seed) if mesh is None else mesh
     v = np.asarray(mesh.vertices)
     mn, sz = v.min(0), v.max(0) - v.min(0)
     mapping = NocsMapping.from_bbox(mn, sz)
@@ -81,7 +83,7 @@ def make_tiny_dataset(root: Path, n_train: int = 12, n_test: int = 4, width: int
         cams, gts, infos = {}, {}, {}
         for im_id in range(n):
             az = rng.uniform(0, 2 * np.pi)
-            el = rng.uniform(np.radians(20), np.radians(70))
+            el = rng.uniform(np.radians(20), np.radians(70)) * (-1 if below else 1)
             dist = rng.uniform(320, 400)
             eye = dist * np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
             T = look_at(eye, rng.normal(size=3) * 5)

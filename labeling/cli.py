@@ -6,7 +6,9 @@ views, carved into a visual hull across the views, projected back, trimmed), ``g
 boxes per frame; ``--multiview`` then carves a visual hull with the scene's cameras and refines),
 ``depth`` (RGB-D: points above the board plane), ``sam`` (a local SAM checkpoint) and ``import``
 (a folder of PNGs). Writes labeling_report.json (per frame: area, cross-view consistency, flags) and,
-with --preview, overlays and a contact sheet in preview/.
+with --preview, overlays and a contact sheet in preview/. With ``--onboarding up|down|dynamic --root DIR``
+the labelled scene is then also written as that BOP onboarding sequence of ``--obj-id`` (what
+``nerfpose onboarding write`` does; checked before the labeling starts).
 """
 
 from __future__ import annotations
@@ -56,6 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="board: label frames wider than this at this width and bring the masks back to full "
                         "size along the image's colour edges (default 640, the width the method's settings "
                         "were measured at; much faster on larger frames; 0: every frame at its own size)")
+    p.add_argument("--onboarding", choices=("up", "down", "dynamic"), default=None,
+                   help="also write the labelled scene as this BOP onboarding sequence of --obj-id under --root "
+                        "(onboarding_static/obj_N_up|down or onboarding_dynamic/obj_N; datasets/onboarding.py)")
+    p.add_argument("--root", type=Path, default=None, help="--onboarding: the dataset root to write into")
 
 
 def _method(text: str) -> str:
@@ -150,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene)
     check_output(args.out if args.out is not None else scene.root, args.overwrite)  # before minutes of work
+    _check_onboarding(args, scene.root)
     method = args.method
     if method is None:
         method = "board" if scene.has_poses() else "grabcut"
@@ -219,7 +226,35 @@ def run(args: argparse.Namespace) -> int:
                        summary_extra=extra_summary)
     print(f"labelled {rep['n_frames']} frames ({method}); median area {rep['summary']['median_area_px']:.0f} px; "
           f"{rep['summary']['n_flagged']} flagged -> {args.out or scene.root}")
+    if args.onboarding is not None:
+        from nerfpose.datasets import onboarding
+
+        seq = onboarding.write_sequence(args.root, args.obj_id, args.onboarding, args.out or scene.root,
+                                        overwrite=args.overwrite)
+        print(f"wrote {seq}")
     return 0
+
+
+def _check_onboarding(args: argparse.Namespace, scene_root: Path) -> None:
+    """``--onboarding``'s inputs, before the labeling runs: ``--root`` given, the labelled folder one
+    that holds the images and cameras (``--out`` the scene itself, or a copy of it), and the sequence
+    not there yet (without ``--overwrite``). InputError (exit 2) otherwise."""
+    if args.onboarding is None:
+        if args.root is not None:
+            raise InputError("--root is only for --onboarding", field="--root")
+        return
+    from nerfpose.datasets import onboarding
+
+    if args.root is None:
+        raise InputError("--onboarding needs --root (the dataset root to write the sequence into)", field="--root")
+    out = Path(args.out) if args.out is not None else Path(scene_root)
+    for need in ("rgb", "scene_camera.json"):
+        if not (out / need).exists():
+            raise InputError(f"--onboarding writes the labelled folder, which has no {need}", file=out / need,
+                             hint="label into the scene itself (no --out) or into a copy of it")
+    seq = onboarding.sequence_dir(args.root, args.obj_id, args.onboarding)
+    if seq.exists() and not args.overwrite:
+        raise InputError("onboarding sequence exists", file=seq, hint="pass --overwrite to replace it")
 
 
 def _depth_labels(scene, args, bar):

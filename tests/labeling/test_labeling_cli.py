@@ -221,3 +221,30 @@ def test_work_width_option(tiny_scene, capsys):
     assert main(["label", str(tiny_scene), "--work-width", "12"]) == 2
     assert "--work-width" in capsys.readouterr().err
     assert not (tiny_scene / "mask").exists()
+
+
+def test_onboarding_flag_writes_a_sequence(tiny_scene, tmp_path, capsys):
+    """--onboarding up --root R: the labelled scene becomes R/onboarding_static/obj_000003_up, which passes
+    the layout check; a missing --root, a sequence already there, or an --out without the images exit 2
+    before any labeling."""
+    from nerfpose.datasets import onboarding
+
+    ids = sorted(int(p.stem) for p in (tiny_scene / "rgb").glob("*.png"))
+    for i in ids:
+        save_png(tmp_path / "m" / f"{i:06d}.png", load_mask(tiny_scene / "gt_mask" / f"{i:06d}_000000.png")
+                 .astype(np.uint8) * 255)
+    imp = ["--method", "import", "--masks", str(tmp_path / "m"), "--obj-id", "3"]
+    root = tmp_path / "R"
+    assert main(["label", str(tiny_scene), *imp, "--onboarding", "up"]) == 2
+    assert "--root" in capsys.readouterr().err
+    assert main(["label", str(tiny_scene), *imp, "--out", str(tmp_path / "elsewhere"), "--onboarding", "up",
+                 "--root", str(root)]) == 2
+    assert "rgb" in capsys.readouterr().err and not (tmp_path / "elsewhere").exists()
+    assert main(["label", str(tiny_scene), *imp, "--onboarding", "up", "--root", str(root)]) == 0
+    seq = onboarding.check_sequence(root / "onboarding_static" / "obj_000003_up")
+    assert seq.obj_id == 3 and seq.side == "up" and seq.im_ids == ids and seq.has_poses and seq.has_masks
+    assert main(["label", str(tiny_scene), *imp, "--overwrite", "--onboarding", "up", "--root", str(root)]) == 0
+    assert main(["label", str(tiny_scene), *imp, "--overwrite", "--root", str(root)]) == 2  # --root alone
+    capsys.readouterr()
+    assert main(["label", str(tiny_scene), *imp, "--onboarding", "up", "--root", str(root)]) == 2
+    assert "onboarding sequence exists" in capsys.readouterr().err

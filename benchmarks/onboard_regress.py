@@ -21,6 +21,7 @@ the onboarding root and the merged reconstruction) and adds:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -137,6 +138,9 @@ def run_object(name: str, args) -> dict:
             timings[f"train {vname}"] = run([NERFPOSE, "train", str(tr), "--obj-id", "1", "--steps", str(args.steps),
                                              "--threads", "1", "--out", str(ck), "--seed", "0"],
                                             w / f"train_{vname.replace(' ', '')}.log")
+        rep = json.loads((ck / "regressor_obj_000001_report.json").read_text()).get("near_symmetry") or {}
+        used = [c for c in rep.get("candidates", []) if c.get("used")]
+        sym = ", ".join(f"half-turn {c['residual'] * 100:.1f} %" for c in used) or "none"
         # the pipeline's one alignment canonical -> GT model frame, from its up frames
         _, outp = up_pair[1]
         A, _, _ = alignment(bop_io.load_scene_gt(outp / "scene_gt.json"),
@@ -150,7 +154,7 @@ def run_object(name: str, args) -> dict:
                      "--threads", "1", "--dataset-name", "synth"], w / f"predict_{vname.replace(' ', '')}_{tag[:4]}.log")
                 csvs = sorted(pdir.glob("*.csv"))
             s = add_score(csvs[0], tgt, A, pts, diam, symmetric)
-            rows.append({"object": name, "variant": vname, "test": tag, **s})
+            rows.append({"object": name, "variant": vname, "test": tag, "sym": sym, **s})
     return {"rows": rows, "timings": timings}
 
 
@@ -170,12 +174,15 @@ def main(argv=None) -> int:
         r = run_object(name, args)
         rows += r["rows"]
         timings.update({f"{name} {k}": v for k, v in r["timings"].items()})
-    lines = ["| object | regressor trained on | test views | targets | estimated | ADD-0.1d | median ADD mm |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| object | regressor trained on | near symmetries in the loss | test views | targets | estimated | "
+             "ADD-0.1d | median ADD mm |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['object']} | {r['variant']} | {r['test']} | {r['targets']} | {r['estimated']} | "
+        lines.append(f"| {r['object']} | {r['variant']} | {r['sym']} | {r['test']} | {r['targets']} | {r['estimated']} | "
                      f"{r['add_01d']:.3f} | {r['median_mm']:.1f} |")
-    lines += ["", f"{args.steps} training steps each (`nerfpose train` defaults, one thread), `predict --detections gt`; "
+    lines += ["", f"{args.steps} training steps each (`nerfpose train` defaults, one thread; `--near-symmetry auto`: "
+              f"the loss may commit to a half-turned look-alike only when the scenes see the object from opposite "
+              f"sides, and `predict` then picks the pose or its look-alike by the model's colours), "
+              f"`predict --detections gt`; "
               f"{args.test_views} held-out test views per set (one occluder each; 'other face': the object resting as "
               f"in the down capture, `synth --flip`, seed {args.seed + 100}). ADD-S for the box (symmetric), ADD "
               f"otherwise; each pipeline's predictions mapped to the GT frame by its one rigid alignment from its up "

@@ -114,7 +114,8 @@ def run_object(name: str, args) -> dict:
         tests[tag] = d / "gt"
     up_scene = caps["up"] / "train" / "000001"
     uponly = w / "UPONLY"
-    timings = {}
+    tfile = w / "timings.json"  # wall s of the steps run so far (a re-run only scores what exists)
+    timings = json.loads(tfile.read_text()) if tfile.is_file() else {}
     if not (uponly / "models" / "obj_000001.ply").is_file():
         timings["reconstruct_up_only_s"] = run(
             [NERFPOSE, "reconstruct", str(up_scene), "--out", str(uponly), "--iters", str(args.iters),
@@ -155,6 +156,7 @@ def run_object(name: str, args) -> dict:
                 csvs = sorted(pdir.glob("*.csv"))
             s = add_score(csvs[0], tgt, A, pts, diam, symmetric)
             rows.append({"object": name, "variant": vname, "test": tag, "sym": sym, **s})
+    tfile.write_text(json.dumps(timings, indent=1))
     return {"rows": rows, "timings": timings}
 
 
@@ -186,8 +188,8 @@ def main(argv=None) -> int:
               f"{args.test_views} held-out test views per set (one occluder each; 'other face': the object resting as "
               f"in the down capture, `synth --flip`, seed {args.seed + 100}). ADD-S for the box (symmetric), ADD "
               f"otherwise; each pipeline's predictions mapped to the GT frame by its one rigid alignment from its up "
-              f"frames. Wall s: " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())
-              + f"; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, total "
+              f"frames. Wall s (when each step ran): " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())
+              + f"; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, this run "
               f"{time.perf_counter() - t0:.0f} s."]
     text = "\n".join(lines)
     print(text)

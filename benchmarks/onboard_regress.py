@@ -21,6 +21,7 @@ the onboarding root and the merged reconstruction) and adds:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -113,7 +114,8 @@ def run_object(name: str, args) -> dict:
         tests[tag] = d / "gt"
     up_scene = caps["up"] / "train" / "000001"
     uponly = w / "UPONLY"
-    timings = {}
+    tfile = w / "timings.json"  # wall s of the steps run so far (a re-run only scores what exists)
+    timings = json.loads(tfile.read_text()) if tfile.is_file() else {}
     if not (uponly / "models" / "obj_000001.ply").is_file():
         timings["reconstruct_up_only_s"] = run(
             [NERFPOSE, "reconstruct", str(up_scene), "--out", str(uponly), "--iters", str(args.iters),
@@ -137,6 +139,9 @@ def run_object(name: str, args) -> dict:
             timings[f"train {vname}"] = run([NERFPOSE, "train", str(tr), "--obj-id", "1", "--steps", str(args.steps),
                                              "--threads", "1", "--out", str(ck), "--seed", "0"],
                                             w / f"train_{vname.replace(' ', '')}.log")
+        rep = json.loads((ck / "regressor_obj_000001_report.json").read_text()).get("near_symmetry") or {}
+        used = [c for c in rep.get("candidates", []) if c.get("used")]
+        sym = ", ".join(f"half-turn {c['residual'] * 100:.1f} %" for c in used) or "none"
         # the pipeline's one alignment canonical -> GT model frame, from its up frames
         _, outp = up_pair[1]
         A, _, _ = alignment(bop_io.load_scene_gt(outp / "scene_gt.json"),
@@ -150,7 +155,8 @@ def run_object(name: str, args) -> dict:
                      "--threads", "1", "--dataset-name", "synth"], w / f"predict_{vname.replace(' ', '')}_{tag[:4]}.log")
                 csvs = sorted(pdir.glob("*.csv"))
             s = add_score(csvs[0], tgt, A, pts, diam, symmetric)
-            rows.append({"object": name, "variant": vname, "test": tag, **s})
+            rows.append({"object": name, "variant": vname, "test": tag, "sym": sym, **s})
+    tfile.write_text(json.dumps(timings, indent=1))
     return {"rows": rows, "timings": timings}
 
 
@@ -170,17 +176,20 @@ def main(argv=None) -> int:
         r = run_object(name, args)
         rows += r["rows"]
         timings.update({f"{name} {k}": v for k, v in r["timings"].items()})
-    lines = ["| object | regressor trained on | test views | targets | estimated | ADD-0.1d | median ADD mm |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| object | regressor trained on | near symmetries in the loss | test views | targets | estimated | "
+             "ADD-0.1d | median ADD mm |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['object']} | {r['variant']} | {r['test']} | {r['targets']} | {r['estimated']} | "
+        lines.append(f"| {r['object']} | {r['variant']} | {r['sym']} | {r['test']} | {r['targets']} | {r['estimated']} | "
                      f"{r['add_01d']:.3f} | {r['median_mm']:.1f} |")
-    lines += ["", f"{args.steps} training steps each (`nerfpose train` defaults, one thread), `predict --detections gt`; "
+    lines += ["", f"{args.steps} training steps each (`nerfpose train` defaults, one thread; `--near-symmetry auto`: "
+              f"the loss may commit to a half-turned look-alike only when the scenes see the object from opposite "
+              f"sides, and `predict` then picks the pose or its look-alike by the model's colours), "
+              f"`predict --detections gt`; "
               f"{args.test_views} held-out test views per set (one occluder each; 'other face': the object resting as "
               f"in the down capture, `synth --flip`, seed {args.seed + 100}). ADD-S for the box (symmetric), ADD "
               f"otherwise; each pipeline's predictions mapped to the GT frame by its one rigid alignment from its up "
-              f"frames. Wall s: " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())
-              + f"; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, total "
+              f"frames. Wall s (when each step ran): " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())
+              + f"; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, this run "
               f"{time.perf_counter() - t0:.0f} s."]
     text = "\n".join(lines)
     print(text)

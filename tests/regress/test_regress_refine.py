@@ -25,7 +25,7 @@ def test_signed_distance_and_upscaled_K():
 
 @pytest.fixture(scope="module")
 def scene():
-    from conftest import make_object_mesh
+    from tinydata import make_object_mesh
 
     mesh = make_object_mesh(0)
     v = np.asarray(mesh.vertices)

@@ -179,7 +179,7 @@ def test_training_from_both_sides_stores_them_and_predict_uses_them(tmp_path):
     import shutil
 
     import torch
-    from conftest import make_tiny_dataset
+    from tinydata import make_tiny_dataset
 
     from nerfpose.app.cli import main
     from nerfpose.datasets import bop_io

@@ -648,17 +648,24 @@ def evaluate_only(items: list, record_name: str | None) -> int:
         info = json.loads((cap / "gt" / "synth_info.json").read_text())
         r = evaluate_concave(cap, out, [i for i in range(125) if i % 5])
         rend = info.get("config", info).get("renderer", "basic")
-        r.update(object=info["object"] + ("" if rend == "basic" else f" ({rend})"), seed=info["seed"], fit_s=float("nan"))
-        row = fmt_concave(r)[:-len(" nan |")] + f" {label} |"
+        rep = next((out / "nerf").glob("obj_*_report.json"), None)
+        fit_s = json.loads(rep.read_text())["timings"]["fit_s"] if rep is not None else float("nan")
+        r.update(object=info["object"] + ("" if rend == "basic" else f" ({rend})"), seed=info["seed"],
+                 fit_s=fit_s)
+        row = fmt_concave(r) + f" {label} |"
+        for name in ("tuning", "held-out"):  # a label "tuning: ..." names the set (a seed chosen on)
+            if label.startswith(name + ":"):
+                row = row.replace("| tuning |", f"| {name} |", 1).replace("| held-out |", f"| {name} |", 1)
         print(row, flush=True)
         lines.append(row)
-    header = CONCAVE_HEADER.replace("| fit s |", "| settings |")
+    header = CONCAVE_HEADER.replace("| fit s |", "| fit s | settings |") + "---|"
     print(header + "\n" + "\n".join(lines))
     if record_name:
         from results import record
 
         note = ("Reconstructions made beforehand (`reconstruct()` on each capture's training frames, every 5th of 125 "
-                "held out, 1000 steps unless the settings say otherwise, one thread); not timed here.")
+                "held out, 1000 steps unless the settings say otherwise, one thread); fit s: the fit's wall "
+                "time from its report (carving included; under the load the settings column states).")
         record(record_name, note + "\n\n" + CONCAVE_NOTE + "\n\n" + header + "\n" + "\n".join(lines) + "\n")
     return 0
 

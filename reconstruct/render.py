@@ -36,6 +36,7 @@ class RayBundle:
         xyz: (R, 3) opacity-weighted NeRF-frame point, mm (divide by ``opacity`` for the surface point).
         dist: (R,) opacity-weighted distance along the ray, mm.
         n_samples: number of packed samples used.
+        front: (R,) opacity accumulated in front of ``free_t`` (see :func:`render_rays`), or None.
     """
 
     rgb: torch.Tensor
@@ -43,6 +44,7 @@ class RayBundle:
     xyz: torch.Tensor
     dist: torch.Tensor
     n_samples: int
+    front: torch.Tensor | None = None
 
 
 def ray_box(o: torch.Tensor, d: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -146,7 +148,8 @@ def _scale_grad(x: torch.Tensor, k: float) -> torch.Tensor:
 def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,
                 step: float, generator: torch.Generator | None = None, t_cut: float = 1e-3,
                 rgb: bool = True, rgb_geometry_grad: float = 1.0, shading: Shading | None = None,
-                group: int = 1, background: torch.Tensor | None = None) -> RayBundle:
+                group: int = 1, background: torch.Tensor | None = None,
+                free_t: torch.Tensor | None = None) -> RayBundle:
     """Render rays (o (R, 3), unit d (R, 3), near/far (R,)) through ``field``; differentiable in the
     field and in ``o``/``d`` (the sample positions), not in near/far or the sample distances.
 
@@ -161,7 +164,9 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     camera integrates over the pixel's area). ``background`` (R / group, 3) sRGB in [0, 1]: the pixel
     colour is the object's over it, ``C + (1 - M) * B`` in linear light (with shading; else in the
     colour grid's space), so that silhouette pixels, which blend object and surroundings, can be
-    matched. ``shading`` is per pixel (or one set)."""
+    matched. ``shading`` is per pixel (or one set). ``free_t`` (R,) mm: per ray, the distance along it in
+    front of which the field should be empty (-inf: no constraint); ``front`` is then the opacity of the
+    samples there (per pixel with ``group``), differentiable in the density."""
     R = o.shape[0]
     ray, t = _packed(o, d, near, far, field, step, generator, t_cut)
     pts = o[ray] + t[:, None] * d[ray]
@@ -174,6 +179,7 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     opacity = zeros.index_add(0, ray, w)
     dist = zeros.index_add(0, ray, w * t)
     xyz = torch.zeros(R, 3, dtype=w.dtype, device=w.device).index_add(0, ray, w[:, None] * pts)
+    front = None if free_t is None else zeros.index_add(0, ray, w * (t < free_t[ray]).to(w.dtype))
     wc = _scale_grad(w, rgb_geometry_grad)
     g = int(group)
     if R % g:
@@ -182,6 +188,7 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
     pix = ray // g if g > 1 else ray
     if g > 1:
         opacity, dist, xyz = opacity.view(P, g).mean(1), dist.view(P, g).mean(1), xyz.view(P, g, 3).mean(1)
+        front = None if front is None else front.view(P, g).mean(1)
     if background is not None:
         opc = (1 - _scale_grad(opacity, rgb_geometry_grad)).clamp_min(0)[:, None]
     if rgb and shading is not None:
@@ -195,7 +202,7 @@ def render_rays(field: GridField, o: torch.Tensor, d: torch.Tensor, near: torch.
             out_rgb = out_rgb + opc * background
     else:
         out_rgb = torch.zeros(P, 3, dtype=w.dtype, device=w.device)
-    return RayBundle(out_rgb, opacity, xyz, dist, int(len(t)))
+    return RayBundle(out_rgb, opacity, xyz, dist, int(len(t)), front)
 
 
 @torch.no_grad()

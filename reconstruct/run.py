@@ -94,6 +94,16 @@ def _box_from_mask(m: np.ndarray) -> tuple[int, int, int, int]:
     return bop_io.mask_bbox(m)
 
 
+def _stereo_report(rec) -> dict | None:
+    """What the stereo carving did (voxels before / after, depth pixels found / confirmed in all and per
+    carving view), or None when it was off: a capture without texture keeps few depths and its visual hull."""
+    st = getattr(rec, "stereo_stats", None)
+    if st is None:
+        return None
+    return {"voxels_before": st.before, "voxels_after": st.after, "depth_px": st.depth_px,
+            "kept_px": st.kept_px, "views": st.views, "kept_per_view": list(st.kept_per_view)}
+
+
 def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: int = 1, gt_id: int = 0,
                 cfg: ReconstructConfig | None = None, device: str = "cpu", max_size: int | None = 320,
                 resume: bool = False, ckpt_every: int = 500, overwrite: bool = False, nocs: bool = True,
@@ -236,7 +246,7 @@ def reconstruct(scene_dir: str | Path, out: str | Path | None = None, obj_id: in
               "iterations": rec.it, "grid": list(f.shape), "voxel_mm": f.voxel_mm, "diameter_mm": model.diameter,
               "vertices": len(model.vertices), "faces": len(model.faces), "timings": timings,
               "warnings": rec.warnings, "outside_frames": [i for i, _ in rec.outside_frames],
-              "config": rec.cfg.to_dict(),
+              "config": rec.cfg.to_dict(), "stereo": _stereo_report(rec),
               "appearance_mean": rec.shading().to_dict() if rec.appearance is not None else None}
     write_json(paths["report"], report)
     _claim(out, [paths["model"], paths["models_info"], paths["scene_gt"], paths["scene_gt_info"],

@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -39,13 +40,18 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class StereoStats:
-    """What :func:`stereo_carve` did: voxels before / after, depth pixels found and kept, views used."""
+    """What :func:`stereo_carve` did: voxels before / after, depth pixels found and kept (confirmed by
+    another view), views used; per view, the pixels found and kept; ``depth``: the kept depth maps
+    (N, H, W) camera z mm, nan where no depth counts (the fit's free-space term reads them)."""
 
     before: int
     after: int
     depth_px: int
     kept_px: int
     views: int
+    found_per_view: list[int] = field(default_factory=list)
+    kept_per_view: list[int] = field(default_factory=list)
+    depth: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 def hull_depth_bounds(solid: np.ndarray, lo: np.ndarray, vox: np.ndarray, K: np.ndarray,
@@ -114,6 +120,15 @@ def _box(x: torch.Tensor, win: int) -> torch.Tensor:
         count = ((i + r).clamp(max=n - 1) - (i - r).clamp(min=0) + 1).to(x.dtype)
         x = total / (count if dim == 3 else count[:, None])
     return x
+
+
+def matching_images(rgb: np.ndarray, blur_px: float = 1.0) -> np.ndarray:
+    """(N, H, W, 3) uint8 views -> float32 in [0, 1], Gaussian-blurred with sigma ``blur_px`` (0: not):
+    the images :func:`sweep_depth` matches (pixel noise averaged out before the correlation)."""
+    img = rgb.astype(np.float32) / 255.0
+    if blur_px > 0:
+        img = np.stack([cv2.GaussianBlur(x, (0, 0), blur_px) for x in img])
+    return img
 
 
 def sweep_depth(i: int, neighbours: list[int], img: np.ndarray, mask: np.ndarray, K: np.ndarray,
@@ -228,8 +243,8 @@ def agreeing_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray
 
 def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndarray, masks: np.ndarray,
                  K: np.ndarray, cam_from_world: np.ndarray, centre: np.ndarray, k: int = 4,
-                 step_mm: float = 1.0, win: int = 5, min_ncc: float = 0.7, min_gap: float = 0.1,
-                 min_texture: float = 0.003,
+                 step_mm: float = 1.0, win: int = 7, blur_px: float = 1.0, min_ncc: float = 0.7,
+                 min_gap: float = 0.1, min_texture: float = 0.001,
                  agree_mm: float = 2.0, min_free: int = 2, margin_vox: float = 1.0,
                  board_z_mm: float | None = None) -> tuple[np.ndarray, StereoStats]:
     """Carve the voxels of ``solid`` that stereo depth shows to be empty (see the module docstring).
@@ -239,6 +254,9 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
         rgb: (N, H, W, 3) uint8 views. masks: (N, H, W) bool. K: (N, 3, 3). cam_from_world: (N, 4, 4) mm.
         centre: (3,) world mm, the object's centre (neighbours are chosen by direction to it).
         k, step_mm, win: neighbours per view, depth step, NCC window (px).
+        blur_px: Gaussian blur (sigma, px) of the images before matching (0: none). A renderer's sample
+            noise or a sensor's lowers every window's NCC (most depths then fail ``min_ncc`` and
+            ``min_gap``); blurred, the texture coarser than a pixel still matches.
         min_ncc, min_gap, min_texture, agree_mm: when a depth counts. min_free, margin_vox: when a voxel is carved.
         board_z_mm: world z of the board plane (the object at smaller z): the hull's cone beyond it is
             never seen, so it does not widen the depth search (None: the whole hull).
@@ -248,7 +266,7 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
     nz, ny, nx = solid.shape
     lo = np.asarray(lo, np.float64)
     vox = (np.asarray(hi, np.float64) - lo) / (np.array([nx, ny, nz]) - 1)
-    img = rgb.astype(np.float32) / 255.0
+    img = matching_images(rgb, blur_px)
     N, H, W = masks.shape
     nbs = view_neighbours(cam_from_world, centre, k)
     seen = solid.copy()
@@ -256,15 +274,16 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
         z_of_layer = lo[2] + np.arange(nz) * vox[2]
         seen[z_of_layer > board_z_mm + vox[2]] = False
     depth = np.full((N, H, W), np.nan)
-    found = 0
+    found = []
     for i in range(N):
         front, back = hull_depth_bounds(seen, lo, vox, K[i], cam_from_world[i], (W, H))
         d, s, gap, tex = sweep_depth(i, nbs[i], img, masks[i], K, cam_from_world, front, back, step_mm, win)
         good = (s > min_ncc) & (gap > min_gap) & (tex > min_texture)
         depth[i][good] = d[good]
-        found += int(good.sum())
+        found.append(int(good.sum()))
     depth = agreeing_depths(depth, K, cam_from_world, nbs, agree_mm)
-    kept = int(np.isfinite(depth).sum())
+    confirmed = depth
+    kept = [int(k) for k in np.isfinite(depth).sum((1, 2))]
     # A voxel is compared with the nearest surface around its pixel (3 x 3): its centre projects up to
     # half a pixel off that pixel's ray, and near a silhouette or a step the next ray may meet a surface
     # far behind.
@@ -292,7 +311,7 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
     carve = (free >= min_free) & (free >= surface)
     out = solid.copy()
     out[tuple(zyx[carve].T)] = False
-    stats = StereoStats(int(solid.sum()), int(out.sum()), found, kept, N)
+    stats = StereoStats(int(solid.sum()), int(out.sum()), sum(found), sum(kept), N, found, kept, confirmed)
     log.debug("stereo carving: %d -> %d voxels (%d depth pixels, %d agreeing, %d views)",
-              stats.before, stats.after, found, kept, N)
+              stats.before, stats.after, stats.depth_px, stats.kept_px, N)
     return out, stats

@@ -33,8 +33,10 @@ that see through the opening disagree about a lid's colour and agree about the f
 ``photo_carve`` the seed is not the masks' hull but its photo-consistent part (:mod:`nerfpose.reconstruct.carve`:
 the voxels that the views see and disagree about are peeled before the fit, the masks' outline never),
 so the fit starts without the lid whose colours would otherwise settle before the walls' (design:
-reconstruct/design.md). The masks still carve the outline (their loss is unchanged) and the hull still
-bounds the box. Coarse-to-fine: at each stage the box is
+reconstruct/design.md). By default (``stereo_carve``) the seed is carved by multi-view stereo
+(:mod:`nerfpose.reconstruct.stereo`: everything in front of a depth that two views confirm is empty) and
+the free-space term (``w_free``) keeps the space in front of those depths empty through the fit. The
+masks still carve the outline (their loss is unchanged) and the hull still bounds the box. Coarse-to-fine: at each stage the box is
 re-fitted to the occupied voxels and the grid resampled. Resuming from a checkpoint (field, P0,
 optimiser moments, RNG state, iteration) gives the same final weights as an uninterrupted run.
 """
@@ -129,11 +131,23 @@ class ReconstructConfig:
     space above an opening); the masks' outline is never carved. Opt-in, with ``carve_at=0 hull_od=0.3``,
     for objects with openings: on a convex object it is slower than the default seed and less accurate
     (figures in the commit messages)."""
-    stereo_carve: bool = False
+    stereo_carve: bool = True
     """Carve from the visual hull the space that multi-view stereo sees through before the fit
     (:func:`nerfpose.reconstruct.stereo.stereo_carve`): a textured cavity's inside, also where steep views
-    alone see it over a floor of one colour (what ``photo_carve``'s per-voxel colours cannot). Runs after
-    ``photo_carve`` when both are set; with ``carve_at=0 hull_od=0.3`` for objects with openings."""
+    alone see it over a floor of one colour (what ``photo_carve``'s per-voxel colours cannot), and keep it
+    empty in the fit (``w_free``). Runs after ``photo_carve`` when both are set. On by default: where
+    nothing is seen through (a convex object, a surface without texture) no confirmed depth lies behind
+    the hull's surface and the seed is the visual hull (convex and concave figures: benchmarks/RESULTS.md);
+    it costs the carving's plane sweep once (``carve_views`` views) and one comparison per ray."""
+    w_free: float = 1.0
+    """With ``stereo_carve``: weight of the free-space term, the mean over a batch's rays of the squared
+    opacity in front of the stereo depth that another view confirmed (less ``free_margin_mm``) on the
+    rays of the carving's views (0: off). The seed's carving is voxel-coarse (a voxel of margin kept in
+    front of every surface) and the fit's later stages may regrow density there; the term keeps the
+    space every confirmed depth sees through empty at the fit's own resolution."""
+    free_margin_mm: float = 2.0
+    """Distance in front of a confirmed stereo depth that the free-space term leaves alone (the depth's
+    step and agreement tolerance)."""
     carve_views: int = 40
     """Views (evenly spaced) that ``photo_carve`` and ``stereo_carve`` compare (their time grows with them)."""
     carve_ratio: float = 2.5
@@ -306,6 +320,7 @@ class Reconstructor:
             sel = np.unique(np.linspace(0, N - 1, min(N, cfg.carve_views)).round().astype(int))
             hull, self.stereo_stats = stereo_carve(hull, hlo, hhi, scene.rgb[sel], scene.mask[sel], K[sel], T[sel],
                                                    centre_w, board_z_mm=cfg.board_clip_mm)
+            self._stereo_views = sel
         if cfg.board_clip_mm is not None:
             # Never observed: the hull's cone under the object, below the board plane.
             hi[2] = min(hi[2], cfg.board_clip_mm)
@@ -423,12 +438,32 @@ class Reconstructor:
         self.pool_uv = torch.as_tensor(np.stack([us, vs], -1), dtype=torch.float64, device=dev)
         self.pool_rgb = torch.as_tensor(sc.rgb[fr, vs, us], device=dev)
         self.pool_mask = torch.as_tensor(sc.mask[fr, vs, us], device=dev)
+        self.pool_free = self._free_distances(fr, us, vs)
         self.pool_bg = None
         if self.cfg.background:
             from nerfpose.reconstruct.scene import background_estimate
 
             bg = np.stack([background_estimate(sc.rgb[i], sc.mask[i]) for i in range(len(sc.im_ids))])
             self.pool_bg = torch.as_tensor(bg[fr, vs, us], device=dev)
+
+    def _free_distances(self, fr: np.ndarray, us: np.ndarray, vs: np.ndarray) -> torch.Tensor | None:
+        """Per pool pixel (frame ``fr``, pixel ``us``, ``vs``), the distance (mm) along its ray in front of
+        which the field should be empty: the stereo depth confirmed there (the nearest in its 3 x 3
+        neighbourhood, as a ray through the pixel's area may meet a nearer surface at a step), less
+        ``free_margin_mm``; -inf without one. None when the free-space term is off."""
+        st = self.stereo_stats
+        if st is None or st.depth is None or self.cfg.w_free <= 0:
+            return None
+        depth = np.full((len(self.scene.im_ids),) + st.depth.shape[1:], -np.inf)
+        known = np.isfinite(st.depth)
+        neg = torch.as_tensor(-np.where(known, st.depth, np.inf))[:, None]
+        pooled = -F.max_pool2d(neg, 3, 1, 1)[:, 0].numpy()
+        depth[self._stereo_views] = np.where(known, pooled, -np.inf)
+        Kinv = np.linalg.inv(self.scene.K)[fr]  # (M, 3, 3)
+        uv1 = np.stack([us, vs, np.ones_like(us)], -1).astype(np.float64)
+        ray_len = np.linalg.norm(np.einsum("mij,mj->mi", Kinv, uv1), axis=1)  # mm along the ray per mm of z
+        t = depth[fr, vs, us] * ray_len - self.cfg.free_margin_mm
+        return torch.as_tensor(t.astype(np.float32), device=self.device)
 
     @torch.no_grad()
     def _rescale_density(self, k: float) -> None:
@@ -573,9 +608,10 @@ class Reconstructor:
         near, far = sample_interval(o.detach(), d.detach(), self.field, o.detach().norm(dim=-1), self.s)
         step = self.field.sample_step_mm if surface else cfg.step_ratio * self.field.voxel_mm
         bg = self.pool_bg[idx].float() / 255.0 if self.pool_bg is not None else None
+        free_t = None if self.pool_free is None else self.pool_free[idx].repeat_interleave(ss, 0)
         b = render_rays(self.field, o, d, near, far, step, generator=self.gen, t_cut=cfg.t_cut,
                         rgb_geometry_grad=self.rgb_geometry_grad(), shading=self.shading(frame),
-                        group=ss, background=bg)
+                        group=ss, background=bg, free_t=free_t)
         m = self.pool_mask[idx].float()
         c = self.pool_rgb[idx].float() / 255.0
         se = ((b.rgb - c) ** 2).mean(-1)
@@ -584,6 +620,8 @@ class Reconstructor:
         cerr = self.centre_error()
         l_centre = (cerr ** 2).mean()
         loss = l_rgb + cfg.w_mask * l_mask + cfg.w_centre * l_centre.float()
+        if b.front is not None:
+            loss = loss + cfg.w_free * (b.front ** 2).mean()
         w_tv, w_tv_rgb = (0.0, cfg.surface_w_tv_rgb) if surface else (cfg.w_tv, cfg.w_tv_rgb)
         if w_tv > 0 or w_tv_rgb > 0:
             loss = loss + self.tv_loss(w_tv, w_tv_rgb)

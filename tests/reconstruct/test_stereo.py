@@ -15,7 +15,14 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_photo_carve import _inside, hull_scene  # noqa: E402
 
-from nerfpose.reconstruct.stereo import _box, agreeing_depths, stereo_carve, sweep_depth, view_neighbours  # noqa: E402
+from nerfpose.reconstruct.stereo import (  # noqa: E402
+    _box,
+    agreeing_depths,
+    matching_images,
+    stereo_carve,
+    sweep_depth,
+    view_neighbours,
+)
 
 
 def _look_at(eye: np.ndarray) -> np.ndarray:
@@ -78,6 +85,28 @@ def test_sweep_finds_a_textured_plane_and_neighbours_confirm_it():
     assert np.isfinite(kept[1]).mean() > 0.5
 
 
+def test_blur_keeps_the_depths_of_a_noisy_low_contrast_texture():
+    """Pixel noise on a faint texture (a renderer's samples, a sensor) sinks the 5 x 5 correlation of the
+    raw images below the match and uniqueness rules; the blurred images in a 7 x 7 window still match,
+    at the true depth."""
+    img, K, T, true = _plane_views([(0, -60, 300), (50, -60, 290), (-50, -55, 295), (0, 20, 300)])
+    H, W = true.shape[1:]
+    rng = np.random.default_rng(0)
+    faint = 0.5 + (img - 0.5) * 0.15 / 0.4 + rng.normal(0, 0.04, img.shape)
+    u8 = (np.clip(faint, 0, 1) * 255).round().astype(np.uint8)
+    nbs = view_neighbours(T, np.zeros(3), k=3, min_deg=3.0, max_deg=40.0)
+    core = (slice(8, H - 8), slice(8, W - 8))
+    passed = {}
+    for blur, win in ((0.0, 5), (1.0, 7)):
+        d, s, g, _ = sweep_depth(0, nbs[0], matching_images(u8, blur), np.ones((H, W), bool), K, T,
+                                 true[0] - 25.0, true[0] + 25.0, win=win)
+        ok = ((s > 0.7) & (g > 0.1))[core]
+        passed[blur] = ok.mean()
+        if blur:
+            assert np.median(np.abs(d - true[0])[core][ok]) <= 1.0
+    assert passed[0.0] < 0.8 and passed[1.0] > 0.95, passed
+
+
 def _hull_and_stereo(d: Path, kind: str, elev):
     mesh, sc, c, hull, lo, hi, p_obj, vox = hull_scene(d, kind, elev)
     carved, stats = stereo_carve(hull, lo, hi, sc.rgb, sc.mask, sc.K, sc.cam_from_world, c, board_z_mm=1.0)
@@ -108,3 +137,64 @@ def test_stereo_leaves_a_convex_object_solid(tmp_path, kind):
     solid = _inside(mesh, p)
     inside = solid & hull
     assert (inside & ~carved).sum() <= 0.02 * inside.sum(), ((inside & ~carved).sum(), inside.sum())
+
+
+@pytest.mark.slow  # a 200-step fit (about 25 CPU-s); the quick loop has the carving of the same cup
+def test_fit_opens_the_cup_the_visual_hull_fills(tmp_path):
+    """The fit with ``stereo_carve`` (the seed carved, the free-space term on the confirmed depths) leaves
+    the tiny cup's cavity empty, which its visual hull fills, and keeps its wall and floor solid."""
+    from scenegen import make_scene
+
+    from nerfpose.reconstruct.scene import load_scene
+    from nerfpose.reconstruct.train import ReconstructConfig, Reconstructor
+
+    torch.set_num_threads(1)
+    mesh, board_from_obj, _, _ = make_scene(tmp_path / "cup", "cup", n_views=24, width=160, height=120,
+                                            elev=(45.0, 65.0))
+    mesh_h, sc, c, hull, lo, hi, p, vox = hull_scene(tmp_path / "cup", "cup", (45.0, 65.0))
+    cfg = ReconstructConfig(iters=200, grid=(24, 48), stage_at=(0.0, 0.4), occ_every=16, rays=2048,
+                            hull_res=40, surface_at=None, stereo_carve=True, carve_views=24)
+    rec = Reconstructor(load_scene(tmp_path / "cup"), cfg)
+    assert rec.pool_free is not None and torch.isfinite(rec.pool_free).any()
+    rec.fit()
+    nerf_from_obj = np.linalg.inv(rec.world_from_nerf()) @ board_from_obj
+    q = p.reshape(-1, 3) @ nerf_from_obj[:3, :3].T + nerf_from_obj[:3, 3]
+    with torch.no_grad():
+        sigma = rec.field.query(torch.as_tensor(q, dtype=torch.float32), rgb=False)[0]
+    sigma = sigma.numpy().reshape(p.shape[:3])
+    full = 1 - np.exp(-sigma * vox) > 0.5  # a voxel's own opacity
+    r = np.hypot(p[..., 0], p[..., 1])
+    core = (r < 27.0 - 2 * vox) & (p[..., 2] > -20.0 + vox) & (p[..., 2] < 16.0 - 2 * vox)
+    assert hull[core].mean() > 0.95
+    assert full[core].mean() < 0.2, full[core].mean()
+    solid = _inside(mesh, p)
+    deep = solid & (r > 27.5) & (r < 29.5) & (p[..., 2] > -15.0) & (p[..., 2] < 15.0)  # the wall's middle
+    floor = solid & (r < 24.0) & (p[..., 2] > 17.0) & (p[..., 2] < 19.0)
+    assert full[deep].mean() > 0.8, full[deep].mean()
+    assert full[floor].mean() > 0.8, full[floor].mean()
+
+
+def test_free_space_opacity_is_what_lies_in_front_of_the_depth():
+    """``render_rays(free_t=...)``: the opacity of the samples in front of each ray's free distance, with
+    the density's gradient (the fit's free-space term); none in front of -inf; all of it past the far
+    side; a ray whose free distance lies in front of the ball sees nothing there."""
+    from nerfpose.reconstruct.field import GridField
+    from nerfpose.reconstruct.render import render_rays
+
+    f = GridField(np.array([-10.0] * 3), np.array([10.0] * 3), (11, 11, 11), sigma_ref_mm=2.0)
+    with torch.no_grad():
+        c = f.centres().view(-1, 3)
+        f.values[:, 0] = torch.where(c.norm(dim=-1) < 6, 4.0, -10.0)  # an opaque ball of radius ~6 mm
+    f.update_occupancy()
+    o = torch.tensor([[0.0, 0, -30]]).expand(4, 3)
+    d = torch.tensor([[0.0, 0, 1]]).expand(4, 3)
+    near, far = torch.full((4,), 15.0), torch.full((4,), 45.0)
+    free = torch.tensor([-np.inf, 20.0, 50.0, 30.0])  # nothing; in front of the ball; past it; its middle
+    b = render_rays(f, o, d, near, far, 0.5, free_t=free)
+    assert b.front[0] == 0 and b.front[1] < 1e-3
+    assert torch.allclose(b.front[2], b.opacity[2]) and b.opacity[2] > 0.99
+    assert 0.9 < float(b.front[3].detach()) <= float(b.opacity[3].detach())
+    f.clear_grads()
+    b.front[3].backward()
+    rows, grad = f.take_grads()
+    assert len(rows) and float(grad[:, 0].abs().sum()) > 0

@@ -26,8 +26,9 @@ from nerfpose.reconstruct.train import ReconstructConfig, Reconstructor  # noqa:
 # the cup (carve.py) is in the quick loop (test_photo_carve.py).
 pytestmark = pytest.mark.slow
 
-#: A tiny fit: two grids (3.4 and 1.7 mm voxels on the 66 mm cup), no surface stage.
-CARVE_TINY = dict(iters=200, surface_at=None, photo_carve=True, carve_at=0.0, hull_od=0.3, grid=(24, 48), stage_at=(0.0, 0.4), occ_every=16, rays=2048,
+#: A tiny fit: two grids (3.4 and 1.7 mm voxels on the 66 mm cup), no surface stage; the photo hull
+#: alone (the stereo carving, on by default, has its own fit test in test_stereo.py).
+CARVE_TINY = dict(iters=200, surface_at=None, photo_carve=True, stereo_carve=False, carve_at=0.0, hull_od=0.3, grid=(24, 48), stage_at=(0.0, 0.4), occ_every=16, rays=2048,
                   hull_res=40)
 
 

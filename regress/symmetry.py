@@ -23,7 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nerfpose.capture.colmap import umeyama
 from nerfpose.errors import InputError
+from nerfpose.geometry import make_T, rotation_angle_deg, transform_points
 
 
 @dataclass(frozen=True)
@@ -45,27 +47,11 @@ def _surface_samples(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int)
     return np.asarray(pts, np.float64)
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    cs, cd = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, cd - R @ cs
-    return T
-
-
-def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ T[:3, :3].T + T[:3, 3]
-
-
 def near_symmetries(vertices: np.ndarray, faces: np.ndarray, max_residual: float = 0.02, n_samples: int = 4000,
                     icp_iters: int = 10, seed: int = 0) -> list[NearSymmetry]:
     """Half-turns (see module docstring) with a residual <= ``max_residual`` (fraction of the diameter),
     best first. ``vertices`` (V, 3) mm, ``faces`` (F, 3). Deterministic for a given ``seed``."""
     from scipy.spatial import cKDTree
-
-    from nerfpose.geometry import rotation_angle_deg
 
     if len(faces) == 0 or len(vertices) < 4:
         return []
@@ -79,7 +65,7 @@ def near_symmetries(vertices: np.ndarray, faces: np.ndarray, max_residual: float
     vecs = vecs[:, ::-1]  # largest spread first
 
     def residual(T: np.ndarray) -> float:
-        Q = _apply(T, P)
+        Q = transform_points(T, P)
         return 0.5 * float(kd.query(Q)[0].mean() + cKDTree(Q).query(P)[0].mean()) / diam
 
     out: list[NearSymmetry] = []
@@ -89,9 +75,8 @@ def near_symmetries(vertices: np.ndarray, faces: np.ndarray, max_residual: float
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, c - R @ c
         for _ in range(icp_iters):
-            Q = _apply(T, P)
-            _, j = kd.query(Q)
-            T2 = _kabsch(P, P[j])
+            _, j = kd.query(transform_points(T, P))
+            T2 = make_T(*umeyama(P, P[j], with_scale=False)[1:])
             if rotation_angle_deg(T2[:3, :3], np.eye(3)) <= 90.0:
                 break
             T = T2

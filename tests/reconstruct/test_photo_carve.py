@@ -50,6 +50,18 @@ def hull_scene(d: Path, kind: str, elev):
     return mesh, sc, c, hull, lo, hi, p_obj, float(vox.max())
 
 
+def cup_regions(mesh, hull: np.ndarray, p: np.ndarray, vox: float) -> dict:
+    """Voxel masks of the tiny cup (grid points ``p`` (..., 3) in its model frame, mm; voxel ``vox`` mm):
+    ``core`` the cavity (model z -20 is the rim, the floor's top at z 16), ``low`` its lower half, ``wall``
+    and ``floor`` the GT solid inside the visual hull ``hull``."""
+    r = np.hypot(p[..., 0], p[..., 1])
+    core = (r < 27.0 - 2 * vox) & (p[..., 2] > -20.0 + vox) & (p[..., 2] < 16.0 - 2 * vox)
+    solid = _inside(mesh, p)
+    return {"core": core, "low": core & (p[..., 2] > 0.0),
+            "wall": solid & hull & (r > 27.0) & (p[..., 2] < 18.0),
+            "floor": solid & hull & (r < 24.0) & (p[..., 2] > 16.0) & (p[..., 2] < 20.0)}
+
+
 def _hull_and_carve(d: Path, kind: str, elev):
     mesh, sc, _, hull, lo, hi, p_obj, vox = hull_scene(d, kind, elev)
     carved, stats = photo_carve(hull, lo, hi, sc.rgb, sc.mask, sc.K, sc.cam_from_world)
@@ -58,14 +70,10 @@ def _hull_and_carve(d: Path, kind: str, elev):
 
 def test_carving_opens_the_cup_and_keeps_its_wall_and_floor(tmp_path):
     mesh, hull, carved, stats, p, vox = _hull_and_carve(tmp_path / "cup", "cup", (45.0, 65.0))
-    r = np.hypot(p[..., 0], p[..., 1])
-    # the cavity's core (model z -20 is the rim, the floor's top at z 16): the visual hull fills it
-    core = (r < 27.0 - 2 * vox) & (p[..., 2] > -20.0 + vox) & (p[..., 2] < 16.0 - 2 * vox)
-    assert hull[core].mean() > 0.95
+    reg = cup_regions(mesh, hull, p, vox)
+    core, wall, floor = reg["core"], reg["wall"], reg["floor"]
+    assert hull[core].mean() > 0.95  # the visual hull fills the cavity's core
     assert carved[core].mean() < 0.4, carved[core].mean()
-    solid = _inside(mesh, p)
-    wall = solid & hull & (r > 27.0) & (p[..., 2] < 18.0)
-    floor = solid & hull & (r < 24.0) & (p[..., 2] > 16.0) & (p[..., 2] < 20.0)
     assert carved[wall].mean() > 0.9, carved[wall].mean()
     assert carved[floor].mean() > 0.9, carved[floor].mean()
     assert stats.after < stats.before and stats.layers > 1

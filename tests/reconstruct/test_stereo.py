@@ -13,7 +13,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_photo_carve import _inside, hull_scene  # noqa: E402
+from test_photo_carve import _inside, cup_regions, hull_scene  # noqa: E402
 
 from nerfpose.reconstruct.stereo import (  # noqa: E402
     _box,
@@ -115,16 +115,11 @@ def _hull_and_stereo(d: Path, kind: str, elev):
 
 def test_stereo_opens_the_cup_and_keeps_its_wall_and_floor(tmp_path):
     mesh, hull, carved, stats, p, vox = _hull_and_stereo(tmp_path / "cup", "cup", (45.0, 65.0))
-    r = np.hypot(p[..., 0], p[..., 1])
-    # the cavity (model z -20 is the rim, the floor's top at z 16), its lower half too
-    core = (r < 27.0 - 2 * vox) & (p[..., 2] > -20.0 + vox) & (p[..., 2] < 16.0 - 2 * vox)
-    low = core & (p[..., 2] > 0.0)
+    reg = cup_regions(mesh, hull, p, vox)  # the cavity, its lower half too; the wall and floor
+    core, low, wall, floor = reg["core"], reg["low"], reg["wall"], reg["floor"]
     assert hull[core].mean() > 0.95
     assert carved[core].mean() < 0.3, carved[core].mean()
     assert carved[low].mean() < 0.4, carved[low].mean()
-    solid = _inside(mesh, p)
-    wall = solid & hull & (r > 27.0) & (p[..., 2] < 18.0)
-    floor = solid & hull & (r < 24.0) & (p[..., 2] > 16.0) & (p[..., 2] < 20.0)
     assert carved[wall].mean() > 0.9, carved[wall].mean()
     assert carved[floor].mean() > 0.9, carved[floor].mean()
     assert stats.after < stats.before and 0 < stats.kept_px <= stats.depth_px

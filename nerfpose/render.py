@@ -58,6 +58,20 @@ class RenderOutput:
         out[self.y0:self.y1, self.x0:self.x1] = a
         return out
 
+    def interpolate(self, faces: np.ndarray, vertex_values: np.ndarray) -> np.ndarray:
+        """Per-vertex values (V, C) (colours, UVs) interpolated at the hit pixels -> (M, C) float64.
+
+        M = ``mask.sum()``, rows in ``mask``'s row-major order (so ``img[out.mask] = out.interpolate(...)``);
+        needs a render with ``outputs`` containing "tri_id" and "bary". ``faces`` (F, 3) are the renderer's.
+        """
+        if self.tri_id is None or self.bary is None:
+            raise ValueError("interpolate needs a render with outputs=('tri_id', 'bary')")
+        hit = self.mask
+        tri = np.asarray(faces)[self.tri_id[hit]]  # (M, 3)
+        b = self.bary[hit].astype(np.float64)
+        wts = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], 1)[:, :, None]  # (M, 3, 1)
+        return (np.asarray(vertex_values, np.float64)[tri] * wts).sum(1)
+
 
 def open3d_raycasting():
     """open3d's compiled ``core`` and ``t.geometry`` modules, without ``import open3d``.

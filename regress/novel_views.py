@@ -110,14 +110,11 @@ class NovelViewRenderer:
         col = np.full((h, w, 3), 160.0, np.float32)
         if self.colour_kind == "none" or not hit.any():
             return col
-        tri = self.faces[out.tri_id[hit]]
-        u, v = out.bary[hit][:, 0:1], out.bary[hit][:, 1:2]
-        wts = np.concatenate([1 - u - v, u, v], 1)[:, :, None]  # (M, 3, 1)
         if self.colour_kind == "vertex":
-            col[hit] = (self.colour_data[tri] * wts).sum(1)
+            col[hit] = out.interpolate(self.faces, self.colour_data)
         else:
             uv, img = self.colour_data
-            uvh = (uv[tri] * wts).sum(1)
+            uvh = out.interpolate(self.faces, uv)
             H, W = img.shape[:2]
             px = np.clip((uvh[:, 0] % 1.0) * (W - 1), 0, W - 1).astype(np.int64)
             py = np.clip((1 - uvh[:, 1] % 1.0) * (H - 1), 0, H - 1).astype(np.int64)

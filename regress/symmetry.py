@@ -228,10 +228,7 @@ class SymmetryChooser:
         col = np.zeros((size, size, 3))
         hit = out.mask
         if hit.any():
-            tri = self.faces[out.tri_id[hit]]
-            u, v = out.bary[hit][:, :1], out.bary[hit][:, 1:2]
-            w = np.concatenate([1 - u - v, u, v], 1)[:, :, None]
-            col[hit] = (self.colours[tri] * w).sum(1)
+            col[hit] = out.interpolate(self.faces, self.colours)
         return col, hit
 
     def choose(self, cam_from_obj: np.ndarray, rgb_crop: np.ndarray, K_crop: np.ndarray,

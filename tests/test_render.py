@@ -41,6 +41,23 @@ def test_roi_matches_full_render_and_outputs():
     assert (full.tri_id[full.mask] >= 0).all() and (full.tri_id[~full.mask] == -1).all()
 
 
+def test_interpolate_vertex_values_at_hits():
+    """Interpolating the vertices' own positions gives the hit points (xyz_obj); constants stay constant;
+    a render without tri_id / bary says what it needs."""
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=40)
+    r = MeshRenderer.from_trimesh(mesh)
+    T = look_at([150, 200, -250], [0, 0, 0])
+    out = r.render(K, T, 160, 120, roi=None, outputs=("xyz_obj", "tri_id", "bary"))
+    faces = np.asarray(mesh.faces)
+    got = out.interpolate(faces, np.asarray(mesh.vertices))
+    assert got.shape == (out.mask.sum(), 3)
+    np.testing.assert_allclose(got, out.xyz_obj[out.mask], atol=1e-3)
+    ones = out.interpolate(faces, np.ones((len(mesh.vertices), 2)))
+    np.testing.assert_allclose(ones, 1.0, atol=1e-6)
+    with pytest.raises(ValueError, match="tri_id"):
+        r.render(K, T, 160, 120, roi=None).interpolate(faces, np.asarray(mesh.vertices))
+
+
 def test_projected_box_outside_and_behind():
     pts = np.array([[0, 0, 0], [1, 1, 1.0]])
     T = np.eye(4)

@@ -91,11 +91,7 @@ def write_scene(scene_dir: Path, mesh, board_from_obj: np.ndarray, cams: np.ndar
         mask = out.mask
         img = np.empty((height, width, 3), np.uint8)
         img[:] = bg
-        tri = out.tri_id[mask]
-        b = out.bary[mask]
-        fv = faces[tri]
-        c = vcol[fv[:, 0]] * (1 - b[:, 0:1] - b[:, 1:2]) + vcol[fv[:, 1]] * b[:, 0:1] + vcol[fv[:, 2]] * b[:, 1:2]
-        img[mask] = np.clip(c, 0, 255).astype(np.uint8)
+        img[mask] = np.clip(out.interpolate(faces, vcol), 0, 255).astype(np.uint8)
         bop_io.save_png(scene_dir / "rgb" / f"{i:06d}.png", img)
         bop_io.save_mask(scene_dir / "mask_visib" / f"{i:06d}_000000.png", mask)
         bop_io.save_mask(scene_dir / "mask" / f"{i:06d}_000000.png", mask)

@@ -45,11 +45,7 @@ def _colour_image(mesh, out, bg):
     faces = np.asarray(mesh.faces)
     vc = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
     img = bg.copy()
-    hit = out.mask
-    tri = faces[out.tri_id[hit]]
-    u, w = out.bary[hit][:, :1], out.bary[hit][:, 1:2]
-    wts = np.concatenate([1 - u - w, u, w], 1)[:, :, None]
-    img[hit] = np.clip((vc[tri] * wts).sum(1), 0, 255)
+    img[out.mask] = np.clip(out.interpolate(faces, vc), 0, 255)
     return img.astype(np.uint8)
 
 

@@ -15,6 +15,7 @@ from nerfpose.errors import InputError
 from nerfpose.progress import progress_bar as tqdm
 from nerfpose.synth.generate import SynthConfig, make_capture
 from nerfpose.synth.objects import KNOWN_OBJECTS
+from nerfpose.synth.pbr import MATERIALS
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -33,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mesh-units", default="mm", choices=("mm", "cm", "m"), help="unit of a mesh file (default mm)")
     parser.add_argument("--mesh-up", default="+z", choices=("+x", "-x", "+y", "-y", "+z", "-z"),
                         help="axis of a mesh file that points up when it rests on the board (default +z)")
+    parser.add_argument("--material", default=None,
+                        choices=MATERIALS,
+                        help="pbr: the object's surface (default: the object's own; a mesh file's is plastic)")
     parser.add_argument("--frames", type=int, default=150, help="capture frames (default 150)")
     parser.add_argument("--test-frames", type=int, default=50, help="held-out test views (default 50)")
     parser.add_argument("--trajectory", default="hemisphere", choices=("hemisphere", "turntable", "handheld", "handheld_far"),
@@ -76,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     board = load_board(args.board) if args.board else None
     w, h = args.size
-    cfg = SynthConfig(object=args.object, mesh_units=args.mesh_units, mesh_up=args.mesh_up, frames=args.frames,
+    cfg = SynthConfig(object=args.object, mesh_units=args.mesh_units, mesh_up=args.mesh_up, material=args.material,
+                      frames=args.frames,
                       test_frames=args.test_frames, trajectory=args.trajectory, width=w, height=h, board=board,
                       occluders=args.occluders, seed=args.seed, distortion=bool(args.distortion),
                       blur_px=args.blur, noise=args.noise, shadows=not args.no_shadows, renderer=args.renderer,

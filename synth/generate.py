@@ -91,6 +91,8 @@ class SynthConfig:
         object: a procedural object name (``blob``, ``box``, ``cylinder``, ``dark``, ``thin``) or a mesh
             file (OBJ with a UV texture, PLY with vertex colours; a folder takes its first .obj/.ply).
         mesh_units: the mesh file's unit (``mm``, ``cm``, ``m``).
+        material: the object's surface for the pbr renderer, one of ``nerfpose.synth.pbr.MATERIALS``
+            (None: the object's own; a mesh file's is ``plastic``). The basic renderer ignores it.
         mesh_up: the mesh file's axis pointing up when the object rests on the board (``+z`` ...).
         frames: capture (train) frames. test_frames: held-out test views.
         trajectory: ``hemisphere`` | ``turntable`` | ``handheld`` | ``handheld_far`` (the capture's camera
@@ -124,6 +126,7 @@ class SynthConfig:
     object: str = "blob"
     mesh_units: str = "mm"
     mesh_up: str = "+z"
+    material: str | None = None
     frames: int = 150
     test_frames: int = 50
     trajectory: str = "hemisphere"
@@ -172,6 +175,11 @@ class SynthConfig:
             raise bad("spp must be 1..65536 and threads 1..1024", "spp" if self.spp < 1 or self.spp > 65536 else "threads")
         if not 0 <= self.jpeg_quality <= 100:
             raise bad(f"must be 0 (off) .. 100, got {self.jpeg_quality}", "jpeg_quality")
+        if self.material is not None:
+            from nerfpose.synth.pbr import MATERIALS
+
+            if self.material not in MATERIALS:
+                raise bad(f"unknown material {self.material!r}; known: {', '.join(MATERIALS)}", "material")
         if self.trajectory not in TRAJECTORIES:
             raise bad(f"unknown trajectory {self.trajectory!r}; known: {', '.join(TRAJECTORIES)}", "trajectory")
         for k in ("blur_px", "noise", "focal", "depth_scale"):
@@ -700,8 +708,11 @@ class _Generator:
         self.board = cfg.board or BoardSpec()
         self.obj = get_object(cfg.object, units=cfg.mesh_units, up=cfg.mesh_up)
         self.rest = {"flip": False, "up_obj": [float(x) for x in self.obj.up_obj]}
+        import dataclasses
+
+        if cfg.material is not None:
+            self.obj = dataclasses.replace(self.obj, material=cfg.material)  # a copy: get_object may cache
         if cfg.flip:
-            import dataclasses
 
             up, prob, cands = flipped_rest(self.obj)
             self.obj = dataclasses.replace(self.obj, up_obj=up)  # a copy: get_object may cache

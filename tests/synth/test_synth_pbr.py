@@ -131,6 +131,23 @@ def test_materials_and_bad_input():
         SynthConfig(jpeg_quality=101).check()
 
 
+def test_material_option_replaces_the_objects_surface():
+    """``SynthConfig.material`` gives the object (a mesh file's default plastic, a built-in's own) another
+    surface: chrome mirrors the room where matte shows its colour; the cached object keeps its own."""
+    from nerfpose.synth.objects import procedural_object
+
+    cfg = dict(object="box", frames=1, test_frames=0, seed=2, noise=0, **TINY)
+    gens = {m: _Generator(SynthConfig(material=m, **cfg)) for m in ("matte", "chrome")}
+    assert gens["chrome"].obj.material == "chrome" and procedural_object("box").material == "matte"
+    out = {}
+    for m, gen in gens.items():
+        rgb, _, vg, _ = gen.render_view("train", 0)
+        out[m] = rgb.astype(np.float32)[vg.mask]
+    assert np.abs(out["chrome"] - out["matte"]).mean() > 20.0
+    with pytest.raises(InputError, match="unknown material"):
+        SynthConfig(material="velvet").check()
+
+
 def test_variant_falls_back_to_scalar_with_a_warning(monkeypatch, caplog):
     sp._llvm_probe.cache_clear()
     monkeypatch.setattr(sp, "_llvm_probe", lambda: "exit status -6: LLVM ERROR")

@@ -18,7 +18,7 @@ labelled (a non-empty mask and no ``hull_off_board`` / ``empty`` flag), the shar
 is within 2 px (largest edge difference of the BOP box), and seconds per frame (wall, with the load
 average of the run beside it, and CPU seconds per frame).
 
-    python benchmarks/label_compare.py [--work /work/scratch/label2] [--basic blob,box,cylinder,thin,dark]
+    python benchmarks/label_compare.py [--work /work/scratch/label3] [--basic blob,box,cylinder,thin,dark]
         [--frames 24] [--tuning NAME,...] [--heldout NAME,...] [--heldout-run] [--methods before,new]
         [--as new] [--reuse] [--record] [--section TITLE] [--note TEXT]
 """
@@ -36,11 +36,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 BAD_FLAGS = ("hull_off_board", "empty")
 #: PBR captures under WORK/pbr (16 frames; 640x480 unless named _720 = 1280x720): tuning (``tune_*``: built-in
-#: objects, 8 spp, seed 1; the others 4 spp, session 25's, the last four first used as held-out, tuned on since)
-#: and held-out (``ho_*``: LM-O's own scanned models, 8 spp, never tuned on).
+#: objects, 8 spp, seed 1; ``*_s0``: 4 spp, session 25's, the last four first used as held-out, tuned on since;
+#: ``ho_*``: LM-O's own scanned models, 8 spp, session 27's held-out, diagnosed and tuned on in session 28) and
+#: held-out (``h3_*``: session 28's, 8 spp, never tuned on: LM-O's holepuncher (dark) at 640x480 and 1280x720,
+#: its cat in ``--material glaze`` (glossy), the built-in bowl (thin-walled, never used before), its ape at 1280x720).
 TUNING = ("tune_dark_s1", "tune_box_s1", "tune_cup_s1", "tune_thin_s1", "blob_s0", "cylinder_s0", "dark_s0",
-          "fuze_s0", "banana_s0", "scissors_s0")
-HELDOUT = ("ho_driller_s2", "ho_duck_s2", "ho_can_s2", "ho_eggbox_s2", "ho_driller_s3_720", "ho_glue_s3_720")
+          "fuze_s0", "banana_s0", "scissors_s0", "ho_driller_s2", "ho_duck_s2", "ho_can_s2", "ho_eggbox_s2",
+          "ho_driller_s3_720", "ho_glue_s3_720")
+HELDOUT = ("h3_holepuncher_s4", "h3_cat_glaze_s4", "h3_bowl_s4", "h3_ape_s4_720", "h3_holepuncher_s5_720")
 
 
 def basic_capture(work: Path, obj: str, seed: int, frames: int) -> Path:
@@ -106,7 +109,7 @@ def grade(cap: Path, masks: dict, flags: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--work", type=Path, default=Path("/work/scratch/label2"))
+    ap.add_argument("--work", type=Path, default=Path("/work/scratch/label3"))
     ap.add_argument("--basic", default="blob,box,cylinder,thin,dark", help="project-renderer objects ('' for none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=24, help="frames of the project-renderer captures")

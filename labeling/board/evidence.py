@@ -4,10 +4,11 @@ Each stage (:mod:`.stages`) reads and writes these objects only; the method (:mo
 ordered list of stages. Per frame the evidence is one :class:`FrameEvidence`; its ``votes`` map says,
 per pixel, what the frame tells the visual hull:
 
-* ``STRONG``: the board, where the prediction is discriminative (within a window that holds a print
-  edge, the frame reproduces the pattern, lit or in shadow): nothing stands between camera and board.
-* ``WEAK``: the board on uniform print (white paper, a black square) or the table as the other views
-  predict it: free space unless the object looks the same there (:func:`.stages.colour`).
+* ``STRONG``: the board where the prediction is discriminative (a window that holds a print edge, lit
+  or in shadow; ``sure`` where the frame reproduces the edge), or the grain of the table as the other
+  views predict it and the frame follows it: nothing stands between camera and board.
+* ``WEAK``: the board on uniform print (white paper, a black square): free space unless the object
+  looks the same there (:func:`.stages.colour`).
 * ``NONE``: no vote (off the modelled sheet and table, the sheet's outline, no board fit).
 * ``DIFF``: differs from every board explanation: the object, or something else above the board.
 
@@ -53,6 +54,7 @@ class FrameEvidence:
     Attributes:
         im_id: the frame. K: (3, 3) at the working size. cam_from_board: (4, 4) mm.
         votes: (H, W) uint8, STRONG / WEAK / NONE / DIFF (see the module docstring).
+        sure: (H, W) bool, the STRONG board whose window shows the print's contrast.
         sheet: (H, W) bool, the pixels wholly on the printed sheet.
         silhouette: (H, W) bool, the current hull's silhouette (None before the hull).
         mask: (H, W) bool, the frame's mask (None before the hull's silhouette).
@@ -68,6 +70,7 @@ class FrameEvidence:
     K: np.ndarray
     cam_from_board: np.ndarray
     votes: np.ndarray | None = None
+    sure: np.ndarray | None = None
     sheet: np.ndarray | None = None
     silhouette: np.ndarray | None = None
     mask: np.ndarray | None = None

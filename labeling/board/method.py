@@ -148,10 +148,7 @@ def label_board(images, im_ids: list[int], Ks: dict[int, np.ndarray], cam_from_b
         cfg: settings (default :class:`BoardConfig`). progress: optional iterable wrapper (tqdm).
         trace: optional ``trace(im_id, stage, mask)``, called with each frame's (H, W) bool mask after
             each stage of :data:`TRACE_STAGES` that runs (at the working size; ``final`` at the frame's).
-    Returns:
-        :class:`BoardLabels`.
-    Raises:
-        InputError: the board is fitted in fewer than 2 frames.
+    Returns :class:`BoardLabels`; raises InputError when the board is fitted in fewer than 2 frames.
     """
     cfg = cfg or BoardConfig()
     get_full = images if callable(images) else images.__getitem__

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from nerfpose.capture.board import BoardSpec, board_image
@@ -34,8 +35,6 @@ def predict_board(spec: BoardSpec, K: np.ndarray, cam_from_board: np.ndarray, wi
     The sheet (pattern + white margin) is warped by the plane homography at ``supersample`` samples
     per pixel side and area-averaged, so the prediction is anti-aliased like a camera image.
     """
-    import cv2
-
     tex = board_image(spec, px_per_mm, margin=True) if _tex is None else _tex
     m = float(spec.margin_mm)
     s = int(supersample)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from nerfpose.labeling.board.evidence import DIFF, NONE, STRONG, WEAK, Capture, ColourModel
@@ -29,22 +30,24 @@ log = logging.getLogger(__name__)
 
 
 def _disc(r: int) -> np.ndarray:
-    import cv2
-
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
 def _dilate(m: np.ndarray, r: int, erode: bool = False) -> np.ndarray:
     """(H, W) bool ``m`` dilated (``erode``: eroded) by a disc of radius ``r`` px."""
-    import cv2
-
     return m.copy() if r <= 0 else (cv2.erode if erode else cv2.dilate)(m.astype(np.uint8), _disc(r)) > 0
+
+
+def _correlated(f: np.ndarray, g: np.ndarray, k: int) -> np.ndarray:
+    """(H, W) bool: the greys ``f`` and ``g`` (H, W) float32 correlate (by at least 0.5) over each
+    ``k`` x ``k`` window: the frame reproduces the prediction's texture, not merely lies in its range."""
+    mf, mg = cv2.blur(f, (k, k)), cv2.blur(g, (k, k))
+    var = (cv2.blur(f * f, (k, k)) - mf * mf) * (cv2.blur(g * g, (k, k)) - mg * mg)
+    return cv2.blur(f * g, (k, k)) - mf * mg >= 0.5 * np.sqrt(np.maximum(var, 1e-6))
 
 
 def _clean(mask: np.ndarray, min_px: int) -> np.ndarray:
     """``mask`` less its 8-connected parts smaller than ``min_px`` pixels."""
-    import cv2
-
     if not mask.any():
         return mask
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
@@ -79,8 +82,9 @@ class BoardSettings:
 
 
 def frame_votes(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, s: BoardSettings, window: int,
-                seed: int = 0) -> tuple[np.ndarray, dict]:
-    """One frame's votes (H, W) uint8 from the board's prediction, and numbers for the report.
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray, dict]:
+    """One frame's votes (H, W) uint8 from the board's prediction, the sure board (H, W) bool, and
+    numbers for the report.
 
     Frame and prediction are first median-filtered (``s.denoise_px``; the noise sigmas are those left).
     The photometric fit (:func:`.photometry.fit_photometry`) gives ``A * refl + C`` per channel; a
@@ -89,14 +93,14 @@ def frame_votes(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, s: BoardSett
     by one factor in ``s.shadow_range``, every channel alike. Board on a window with a print edge is
     STRONG, on uniform print WEAK; board specks narrower than the window are not board; the rest of
     the sheet is DIFF, except within half a window of the sheet's outline (NONE: neither the sheet's
-    model nor anything else holds there); off the sheet NONE.
+    model nor anything else holds there); off the sheet NONE. Sure: STRONG whose window shows board of
+    both tones and the frame's grey correlates with the prediction's (a dark or grey surface lies in
+    the envelope beside an edge; it does not reproduce the edge).
 
     Args:
         rgb: (H, W, 3) uint8. refl, cov: (H, W) the predicted reflectance and sheet coverage
             (:func:`.photometry.predict_board`). window: the window side (px, odd).
     """
-    import cv2
-
     H, W = refl.shape
     votes = np.full((H, W), NONE, np.uint8)
     sheet = cov > 0.999
@@ -106,7 +110,7 @@ def frame_votes(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, s: BoardSett
         rgb, refl = (cv2.medianBlur(np.ascontiguousarray(x), min(int(s.denoise_px) | 1, 5)) for x in (rgb, refl))
     ph = fit_photometry(rgb, refl, flat, seed=seed)
     if ph is None:
-        return votes, {"board_fit": False}
+        return votes, np.zeros((H, W), bool), {"board_fit": False}
     img = rgb.astype(np.float32)
     A, C = ph.maps(W, H)
     A = np.maximum(A, 1.0)
@@ -134,20 +138,23 @@ def frame_votes(rgb: np.ndarray, refl: np.ndarray, cov: np.ndarray, s: BoardSett
     votes[board & textured] = STRONG
     outline = (cov > 1e-3) & ~sheet
     votes[_dilate(outline, window // 2 + 1) & (votes == DIFF)] = NONE
-    return votes, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
+    tone = [cv2.boxFilter((board & t).astype(np.float32), -1, ksz, normalize=False) >= 3
+            for t in (rmax < 0.25, rmin > 0.75)]
+    sure = board & textured & tone[0] & tone[1] & _correlated(img.mean(-1), pred.mean(-1), window)
+    return votes, sure, {"board_fit": True, "noise_sigma": [round(float(x), 2) for x in ph.sigma],
                    "board_px": int(board.sum()), "shadow_px": int((board & shadow & ~lit).sum())}
 
 
 def board(cap: Capture, s: BoardSettings) -> None:
-    """Every frame's ``votes`` and ``sheet`` from the board's prediction (:func:`frame_votes`); a frame
-    without a board fit is flagged ``board_not_seen`` and gives no vote."""
+    """Every frame's ``votes``, ``sure`` and ``sheet`` from the board's prediction (:func:`frame_votes`);
+    a frame without a board fit is flagged ``board_not_seen`` and gives no vote."""
     from nerfpose.capture.board import board_image
 
     tex = board_image(cap.spec, 4.0, margin=True)
     window = max(cap.px(s.window_px), 3) | 1
     for im, ev in cap.frames.items():
         refl, cov = predict_board(cap.spec, ev.K, ev.cam_from_board, cap.width, cap.height, 4.0, 3, _tex=tex)
-        ev.votes, rep = frame_votes(cap.get(im), refl, cov, s, window, seed=int(im))
+        ev.votes, ev.sure, rep = frame_votes(cap.get(im), refl, cov, s, window, seed=int(im))
         ev.sheet = cov > 0.999
         ev.report.update(rep)
         if not rep["board_fit"]:
@@ -173,7 +180,7 @@ class HullSettings:
             it before the colour models say where the frame cannot tell (0: off).
         max_views: at most this many views, spread over the sequence, carve.
         max_gap_mm: a hull whose lowest voxel lies more than this above the board is not the object
-            (which rests on it): every frame is flagged ``hull_off_board``.
+            (which rests on it): the first is carved again (:func:`carve`), a later flags ``hull_off_board``.
     """
 
     max_height_mm: float | None = None
@@ -191,18 +198,18 @@ def _spread(ids: list[int], n: int) -> list[int]:
     return list(ids) if len(ids) <= n else [ids[i] for i in pick]
 
 
-def carve_votes(cap: Capture, s: HullSettings, close_px: int = 0) -> HullGrid:
+def carve_votes(cap: Capture, s: HullSettings, close_px: int = 0, sure_only: bool = False) -> HullGrid:
     """The tolerant visual hull of the frames' DIFF pixels, every non-NONE pixel voting
     (:func:`nerfpose.labeling.hull.visual_hull`), in the volume above the sheet. ``close_px`` > 1:
     each view's DIFF region is first closed with a disc of that diameter, its STRONG board left open
     (the print seen through a hole in the object reproduces the pattern; a bite of object surface
-    that matches one print tone does not)."""
-    import cv2
-
+    that matches one print tone does not). ``sure_only``: of the board, only the ``sure`` votes."""
     ids = _spread([im for im, ev in cap.frames.items() if "board_not_seen" not in ev.flags], s.max_views)
     masks, valid = [], []
     for im in ids:
         v = cap.frames[im].votes
+        if sure_only:
+            v = np.where(cap.frames[im].sure, STRONG, np.where(v == DIFF, DIFF, NONE)).astype(np.uint8)
         cand = v == DIFF
         if close_px > 1:
             k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
@@ -225,8 +232,7 @@ def _set_hull(cap: Capture, hull: HullGrid, s: HullSettings) -> None:
         ev.silhouette = proj.mask(ev.K, ev.cam_from_board, cap.width, cap.height)
     b = hull.bounds()
     gap = None if b is None else max(float(-b[1][2]), 0.0)
-    cap.log["hull_cm3"] = round(hull.volume_mm3() / 1000.0, 2)
-    cap.log["hull_gap_mm"] = gap
+    cap.log["hull_cm3"], cap.log["hull_gap_mm"] = round(hull.volume_mm3() / 1000.0, 2), gap
     if gap is not None and gap > s.max_gap_mm:
         log.warning("the hull's lowest voxel lies %.0f mm above the board: it is not the object, which rests "
                     "on the board (every frame flagged hull_off_board)", gap)
@@ -237,13 +243,21 @@ def _set_hull(cap: Capture, hull: HullGrid, s: HullSettings) -> None:
 
 def carve(cap: Capture, s: HullSettings) -> None:
     """The first hull: the frames' DIFF regions closed (``s.close_px``), carved; sets ``cap.hull``
-    and every frame's ``silhouette``."""
-    _set_hull(cap, carve_votes(cap, s, cap.px(s.close_px) | 1 if s.close_px > 1 else 0), s)
+    and every frame's ``silhouette``. Votes that cannot tell a surface in a print tone from the print
+    carve it from the bottom up, and the hull ends off the board the object rests on: then only the
+    ``sure`` board carves (:func:`frame_votes`); the other STRONG votes become WEAK (:func:`colour`)."""
+    close = cap.px(s.close_px) | 1 if s.close_px > 1 else 0
+    hull = carve_votes(cap, s, close)
+    b = hull.bounds()
+    if b is not None and -b[1][2] > s.max_gap_mm:
+        hull, cap.log["sure_only"] = carve_votes(cap, s, close, sure_only=True), True
+        for ev in cap.frames.values():
+            ev.votes[(ev.votes == STRONG) & ~ev.sure] = WEAK
+    _set_hull(cap, hull, s)
 
 
 def recarve(cap: Capture, s: HullSettings) -> None:
-    """The hull carved again from the votes the later stages revised (no closing: the pixels the frame
-    cannot tell no longer vote)."""
+    """The hull carved again from the revised votes (no closing: what the frame cannot tell no longer votes)."""
     _set_hull(cap, carve_votes(cap, s), s)
 
 
@@ -277,11 +291,10 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
     matches (within ``s.thr`` or 3.5 noise sigmas). A board pixel (WEAK or STRONG) that differs is
     not on the plane (a dark surface passing for a shadow, a texture meeting a print edge): DIFF; one
     inside the silhouette not confirmed may be object surface in a print tone: NONE. A NONE pixel off
-    the sheet (the table) that matches is STRONG where the prediction is textured, else WEAK; one that
-    differs is DIFF.
+    the sheet (the table) that matches is STRONG where the prediction is textured and the frame
+    follows it (:func:`_correlated`), else no vote (a dark surface lies in a dark grain's range, a
+    uniform one matches a uniform table); one that differs is DIFF.
     Reads ``votes``, ``silhouette``, ``report``; writes ``votes``, ``on_plane``."""
-    import cv2
-
     from nerfpose.labeling.plane import plane_points, plane_residual, predict_from_others, to_linear, to_srgb
 
     ids = list(cap.frames)
@@ -291,7 +304,6 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
     dirs = (C - ctr) / np.maximum(np.linalg.norm(C - ctr, axis=1, keepdims=True), 1e-9)
     hide = {im: _dilate(ev.silhouette, cap.px(3)) for im, ev in cap.frames.items()}
     reach = cap.px(s.reach_px)
-    n_ref = n_tab = 0
     for k, (im, ev) in enumerate(cap.frames.items()):
         if not ev.silhouette.any():
             continue
@@ -314,22 +326,19 @@ def plane(cap: Capture, s: PlaneSettings) -> None:
         e = plane_residual(rgb, pred, cnt >= 3)
         thr = max(s.thr, 3.5 * max(ev.report.get("noise_sigma", [0.0])))
         ev.on_plane[sl] = np.where(near[sl] & (cnt >= 3), np.where(e < thr, 1, -1), 0)
-        ok = ask[sl] & (cnt >= 3)
         v = ev.votes[sl]
         said_board = (v == WEAK) | (v == STRONG)
         refuted = near[sl] & (cnt >= 3) & (e >= thr) & said_board
-        table = ok & (v == NONE)
+        table = ask[sl] & (cnt >= 3) & (v == NONE)
         # a match is discriminative where the prediction varies over the window by more than half the
-        # threshold (the table's grain): STRONG there, WEAK on a uniform table
+        # threshold (the table's grain) and the frame follows it
         g = to_srgb(pred).mean(-1)
         mu = cv2.blur(g, (5, 5))
         tex = np.sqrt(np.maximum(cv2.blur(g * g, (5, 5)) - mu * mu, 0.0)) > 0.5 * s.thr
+        tex &= _correlated(rgb.astype(np.float32).mean(-1), g, 5)
         v[refuted] = DIFF
         v[ev.silhouette[sl] & said_board & ~refuted & (ev.on_plane[sl] != 1)] = NONE
-        v[table] = np.where(e[table] < thr, np.where(tex[table], STRONG, WEAK), DIFF)
-        n_ref += int(refuted.sum())
-        n_tab += int(table.sum())
-    cap.log["plane_refuted_px"], cap.log["plane_table_px"] = n_ref, n_tab
+        v[table] = np.where(e[table] < thr, np.where(tex[table], STRONG, NONE), DIFF)
 
 
 # --- 4. Colour models of the object and of the background ----------------------------------------
@@ -395,14 +404,10 @@ def colour(cap: Capture, s: ColourSettings) -> None:
         return
     obj = np.concatenate(obj)
 
-    n = 0
     for im, bg in rings.items():
         ev = cap.frames[im]
         ev.colour = colour_model(obj, bg, s.bin_size)
-        like = (ev.votes == WEAK) & ev.colour.object_like(cap.get(im))
-        ev.votes[like] = NONE
-        n += int(like.sum())
-    cap.log["colour_novote_px"] = n
+        ev.votes[(ev.votes == WEAK) & ev.colour.object_like(cap.get(im))] = NONE
 
 
 # --- 5. Masks ------------------------------------------------------------------------------------
@@ -436,8 +441,6 @@ def trim_to_board(mask: np.ndarray, board_px: np.ndarray, sure_px: np.ndarray, b
     """``mask`` (H, W) bool less the ``board_px`` (H, W) bool pixels within ``band_px`` of its outline
     and the ``sure_px`` at any depth, where such pixels connect to the outside (4-connected): board
     enclosed by the object is its texture."""
-    import cv2
-
     if not mask.any():
         return mask
     d_in = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
@@ -483,8 +486,6 @@ def off_model_cut(rgb: np.ndarray, mask: np.ndarray, unchecked: np.ndarray, band
     (H, W) bool: the mask's checked pixels are sure object, its unchecked ones probable object, the
     band of ``band_px`` around it probable background, farther sure background; the colour models
     of the two decide the probable pixels."""
-    import cv2
-
     from nerfpose.labeling.grabcut import run_grabcut
 
     H, W = mask.shape

@@ -48,7 +48,7 @@ def test_frame_votes_strong_weak_diff():
     rgb = _board_image(T)
     rgb[100:130, 140:170] = (200, 30, 30)
     rgb[30:60, 40:90] = (rgb[30:60, 40:90] * 0.6).astype(np.uint8)
-    votes, rep = st.frame_votes(rgb, refl, cov, st.BoardSettings(), 5)
+    votes, sure, rep = st.frame_votes(rgb, refl, cov, st.BoardSettings(), 5)
     assert rep["board_fit"]
     assert (votes[105:125, 145:165] == DIFF).all()
     sheet = cov > 0.999
@@ -66,6 +66,25 @@ def test_frame_votes_strong_weak_diff():
     edge = np.sqrt(np.maximum(cv2.blur(refl * refl, (5, 5)) - mean ** 2, 0)) > 0.2
     assert (votes[away & edge] == STRONG).mean() > 0.95 and (votes[away & ~edge] == WEAK).mean() > 0.95
     assert (votes[~sheet] == NONE).all()
+    assert not (sure & (votes != STRONG)).any() and sure[away & edge].mean() > 0.3  # much of the print: sure
+
+
+def test_a_surface_in_a_print_tone_is_never_sure_board():
+    """A dark surface over black squares and a grey one over white paper lie within the prediction's
+    envelope beside the print's edges (STRONG there, the lit and shadow tests being per pixel or
+    tolerant), but they do not reproduce the edges: no sure board on them."""
+    T = _view(90.0, 89.0, 350.0)
+    refl, cov = predict_board(SPEC, K, T, 320, 240)
+    rgb = _board_image(T).astype(np.int16)
+    rng = np.random.default_rng(1)
+    dark, grey = np.zeros((240, 320), bool), np.zeros((240, 320), bool)
+    dark[80:160, 60:150], grey[80:160, 170:260] = True, True
+    rgb[dark] = 44 + rng.normal(0, 3, (int(dark.sum()), 1))  # the black print is 40
+    rgb[grey] = 150 + rng.normal(0, 3, (int(grey.sum()), 1))
+    votes, sure, _ = st.frame_votes(np.clip(rgb, 0, 255).astype(np.uint8), refl, cov, st.BoardSettings(), 5)
+    assert (votes[dark] == STRONG).sum() > 100  # the envelope beside the edges takes it for print
+    assert not sure[dark].any() and not sure[grey].any()
+    assert sure[~dark & ~grey].sum() > 2000
 
 
 
@@ -84,7 +103,7 @@ def test_frame_votes_denoise_keeps_speckled_board():
     away = cv2.erode((cov > 0.999).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     frac = {}
     for d in (1, 3):
-        votes, _ = st.frame_votes(rgb, refl, cov, st.BoardSettings(denoise_px=d), 5)
+        votes, _, _ = st.frame_votes(rgb, refl, cov, st.BoardSettings(denoise_px=d), 5)
         frac[d] = ((votes == STRONG) | (votes == WEAK))[away].mean()
     assert frac[3] > 0.95 and frac[1] < frac[3] - 0.03
 
@@ -127,6 +146,27 @@ def test_carve_holds_the_cube_and_little_else():
     assert not any("hull_off_board" in ev.flags for ev in cap.frames.values())
 
 
+def test_a_hull_carved_off_the_board_is_carved_again_by_the_sure_votes():
+    """The cube's lower part passes for the print where it hides black squares, in every view (STRONG,
+    not sure): the first hull ends above the board; carved again by the sure votes it holds the whole
+    cube, and the votes that were not sure are WEAK (for the colour models)."""
+    cap, v = _cube_capture(size=40)
+    yy, xx = np.mgrid[0:240, 0:320]
+    for k, ev in cap.frames.items():
+        ev.sure = ev.votes == STRONG
+        ys, xs = np.nonzero(ev.votes == DIFF)
+        low = ((yy + 3 * k) // 6 + (xx + 5 * k) // 6) % 2 == 0  # the squares it hides, view by view
+        low[:int(ys.min() + 0.3 * (ys.max() - ys.min()))] = False
+        ev.votes[low & (ev.votes == DIFF)] = STRONG
+    s = st.HullSettings(n_voxels=100_000, max_height_mm=80.0, close_px=0, max_gap_mm=5.0)
+    assert st.carve_votes(cap, s).bounds()[1][2] < -5.0  # the first hull ends above the board
+    st.carve(cap, s)
+    lo, hi = cap.hull.bounds()
+    assert cap.log["sure_only"] and hi[2] >= -1.5 and np.all(lo <= v.min(0) + 1.5)
+    assert not any("hull_off_board" in ev.flags for ev in cap.frames.values())
+    assert all(((ev.votes == STRONG) <= ev.sure).all() for ev in cap.frames.values())
+
+
 def test_no_vote_pixels_do_not_carve():
     """A bite out of the cube's silhouette in one view carves it when it votes board, not when it
     gives no vote."""
@@ -161,7 +201,7 @@ def test_plane_refutes_what_moves_against_the_print():
     frames = {}
     for k, T in enumerate(Ts):
         refl, cov = predict_board(SPEC, K, T, 320, 240)
-        votes, _ = st.frame_votes(imgs[k], refl, cov, st.BoardSettings(), 5)
+        votes, _, _ = st.frame_votes(imgs[k], refl, cov, st.BoardSettings(), 5)
         sil = np.zeros((240, 320), bool)
         sil[120, 160] = True  # the plane is asked near the silhouette only
         frames[k] = FrameEvidence(k, K, T, votes=votes, sheet=cov > 0.999, silhouette=sil)
@@ -177,6 +217,36 @@ def test_plane_refutes_what_moves_against_the_print():
     assert (v0[fake & weak0] == DIFF).mean() > 0.8
     assert (v0[strong_fake] == DIFF).mean() > 0.7  # (its rim matches within the one-pixel tolerance)
     assert (v0[in_shadow & weak0] == DIFF).mean() < 0.1
+
+
+def test_the_table_votes_only_where_the_frame_follows_its_grain():
+    """Off the sheet the other views predict the table: a grained part that the frame reproduces is
+    STRONG; a uniform dark surface within the range of the grain, and a uniform table, give no vote."""
+    from nerfpose.labeling.plane import plane_points
+
+    Ts = [_view(a, 60.0) for a in range(0, 360, 45)]
+    imgs, frames = {}, {}
+    for k, T in enumerate(Ts):
+        img = _board_image(T, seed=k).astype(np.float32)
+        refl, cov = predict_board(SPEC, K, T, 320, 240)
+        xy, hit = plane_points(K, T, 320, 240)
+        grain = hit & (cov < 1e-3) & (xy[..., 1] < 100.0)  # the table's grained half
+        img[grain] = (40.0 + 60.0 * (np.sin(xy[grain][:, 0] / 2.5) > 0))[:, None]
+        if k == 0:
+            patch = grain & (xy[..., 0] > -60) & (xy[..., 0] < -25) & (xy[..., 1] > 20) & (xy[..., 1] < 80)
+            img[patch] = 46.0  # a dark surface over the grain (above the table)
+            g0, u0 = grain & ~patch, hit & (cov < 1e-3) & (xy[..., 1] > 140.0)
+        imgs[k] = np.clip(img, 0, 255).astype(np.uint8)
+        votes, _, _ = st.frame_votes(imgs[k], refl, cov, st.BoardSettings(), 5)
+        sil = np.zeros((240, 320), bool)
+        sil[120, 160] = True
+        frames[k] = FrameEvidence(k, K, T, votes=votes, sheet=cov > 0.999, silhouette=sil)
+    cap = Capture(imgs.__getitem__, frames, SPEC, 320, 240, 0.5)
+    st.plane(cap, st.PlaneSettings(partners=4, reach_px=400))
+    v0 = frames[0].votes
+    assert patch.sum() > 200 and (v0[patch] == STRONG).mean() < 0.05
+    assert (v0[g0 & (frames[0].on_plane == 1)] == STRONG).mean() > 0.5
+    assert u0.sum() > 200 and not (v0[u0] == WEAK).any()
 
 
 def test_colour_models_tell_object_from_background():

@@ -15,13 +15,15 @@ board under the object); the up and down sequences have different worlds (the ob
 between them) and the same object id.
 
 :func:`write_sequence` turns a captured, labelled scene (capture + label, or synth's ``train/000001``)
-into a sequence; :func:`check_sequence` / :func:`check_layout` check names, keys and units;
+into a sequence; :func:`adopt_capture` moves a scene ``nerfpose capture`` has just written into place as
+one (``capture --onboarding``; its masks come later, from ``nerfpose label`` run on the sequence); :func:`check_sequence` / :func:`check_layout` check names, keys and units;
 :func:`read_onboarding` gives the sequences of one object. Bad input raises :class:`OnboardingError`
 (an :class:`~nerfpose.errors.InputError`: exit status 2) naming the file and field.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 from dataclasses import dataclass, field
@@ -370,4 +372,36 @@ def write_sequence(root: str | Path, obj_id: int, side: str, scene_dir: str | Pa
                 i: [lst[gt_id]] for i, lst in infos.items() if i in images and gt_id < len(lst)})
         _check(tmp, int(obj_id), side, require_poses=side != "dynamic", require_masks=True, gt_id=0,
                check_pixels=True)  # before the rename: a bad scene leaves nothing behind
+    return out
+
+
+def adopt_capture(root: str | Path, obj_id: int, side: str, scene_dir: str | Path, overwrite: bool = False) -> Path:
+    """Move a scene that ``nerfpose capture`` has just written into place as the onboarding sequence
+    ``side`` of object ``obj_id`` (``capture --onboarding``).
+
+    ``scene_dir`` (capture's output: ``rgb/``, ``scene_camera.json`` with the cameras in mm, board world,
+    and capture's own ``capture_report.json`` / ``preview.png`` / ``transforms.json``, kept so that
+    ``nerfpose label`` finds the board) is renamed, whole, onto the sequence's folder; it should sit on
+    the same file system (beside the target). Masks are not needed yet: ``nerfpose label SEQ`` adds
+    ``mask/`` and ``mask_visib/`` in place, after which :func:`check_sequence` passes in full. Checked
+    before the move as :func:`check_sequence` checks (names, cam_K, static: every camera pose, mm),
+    masks excepted; on any problem nothing is moved.
+
+    Raises:
+        OnboardingError: the target exists (without ``overwrite``), or the scene fails the check.
+    """
+    scene_dir = Path(scene_dir)
+    out = sequence_dir(root, obj_id, side)
+    if out.exists() and not overwrite:
+        raise OnboardingError("onboarding sequence exists", file=out, hint="pass --overwrite to replace it")
+    _check(scene_dir, int(obj_id), side, require_poses=side != "dynamic", require_masks=False, gt_id=0,
+           check_pixels=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        os.replace(scene_dir, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(scene_dir, out)
     return out

@@ -141,3 +141,53 @@ def test_board_print_true_scale(tmp_path):
     box = [float(x) for x in re.search(rb"MediaBox \[ ?([\d. ]+)\]", head).group(1).split()]
     assert abs(box[2] / 72 * 25.4 - 300.0) < 0.3
     assert main(["board", str(tmp_path / "board.yaml"), "--out", str(tmp_path / "b.gif")]) == 2
+
+
+def test_capture_as_an_onboarding_sequence(tmp_path, capsys):
+    """capture --onboarding up --obj-id 3 --root R writes R/onboarding_static/obj_000003_up (BOP's layout,
+    masks to come), `label` on it in place completes it (the layout check passes with masks); a missing
+    --root, --out beside --onboarding, --root without it, no output at all, a sequence already there, and a
+    failed capture exit 2 naming the flag / file, and write no sequence."""
+    from nerfpose.datasets import onboarding
+
+    cap = make_board_capture(tmp_path / "cap", n=6, width=320, height=240)
+    base = ["capture", str(cap.frames), "--board", str(cap.board), "--camera", str(cap.camera)]
+    r = tmp_path / "R"
+    for extra, word in ((["--onboarding", "up"], "--root"),
+                        (["--onboarding", "up", "--root", str(r), "--out", str(tmp_path / "o")], "--out"),
+                        (["--out", str(tmp_path / "o"), "--root", str(r)], "--root"),
+                        ([], "--out"),
+                        (["--onboarding", "up", "--root", str(r), "--obj-id", "-1"], "object id")):
+        assert main([*base, *extra]) == 2
+        assert word in capsys.readouterr().err
+    assert not r.exists() and not (tmp_path / "o").exists()
+    assert main([*base, "--onboarding", "up", "--obj-id", "3", "--root", str(r)]) == 0
+    seq = r / "onboarding_static" / "obj_000003_up"
+    assert json.loads(capsys.readouterr().out)["out"] == str(seq)
+    assert sorted(p.name for p in seq.parent.iterdir()) == ["obj_000003_up"]  # no work folder left
+    s = onboarding.check_sequence(seq, obj_id=3, require_masks=False)
+    assert s.has_poses and not s.has_masks and len(s.im_ids) >= 4
+    _, rot, tr = _errors(seq, cap)
+    assert np.median(rot) < 0.1 and np.median(tr) < 1.0
+    assert main([*base, "--onboarding", "up", "--obj-id", "3", "--root", str(r)]) == 2
+    assert "onboarding sequence exists" in capsys.readouterr().err
+    # the masks come from label, in place (any masks will do here)
+    m = tmp_path / "m"
+    m.mkdir()
+    for i in s.im_ids:
+        a = np.zeros((240, 320), np.uint8)
+        a[100:140, 140:180] = 255
+        cv2.imwrite(str(m / f"{i:06d}.png"), a)
+    assert main(["label", str(seq), "--method", "import", "--masks", str(m), "--obj-id", "3"]) == 0
+    full = onboarding.read_onboarding(r, 3).up
+    assert full.has_masks and full.im_ids == s.im_ids
+    # a capture that fails (no board in the frames): exit 2, the sequence not written
+    blank = tmp_path / "blank"
+    blank.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(blank / f"{i:04d}.png"), np.full((240, 320, 3), 128, np.uint8))
+    capsys.readouterr()
+    assert main(["capture", str(blank), "--board", str(cap.board), "--camera", str(cap.camera),
+                 "--onboarding", "down", "--obj-id", "3", "--root", str(r)]) == 2
+    assert not (r / "onboarding_static" / "obj_000003_down").exists()
+    assert "obj_000003_down" in capsys.readouterr().err  # the report in the hidden work folder, named

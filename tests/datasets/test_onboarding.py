@@ -143,3 +143,39 @@ def test_write_from_a_labelled_scene_and_refusals(root, tmp_path, capsys):
     assert main(["synth", str(tmp_path / "s"), *SYNTH, "--onboarding", "up", "--obj-id", "7",
                  "--onboarding-root", str(root)]) == 2
     assert not (tmp_path / "s").exists()
+
+
+def test_adopt_capture_moves_an_unlabelled_scene_or_nothing(root, tmp_path):
+    """adopt_capture (capture --onboarding): a scene without masks is renamed whole onto the sequence
+    (layout check passes with masks not yet required); one missing a camera pose, or a sequence already
+    there, is refused naming the file, and nothing moves."""
+    scene = tmp_path / "cap"
+    shutil.copytree(root / "onboarding_static" / "obj_000007_up", scene)
+    for sub in ("mask", "mask_visib"):
+        shutil.rmtree(scene / sub)
+    for f in ("scene_gt.json", "scene_gt_info.json"):  # a capture writes no object poses
+        (scene / f).unlink()
+    (scene / "capture_report.json").write_text("{}")
+    bad = tmp_path / "bad"
+    shutil.copytree(scene, bad)
+    p = bad / "scene_camera.json"
+    d = json.loads(p.read_text())
+    del d["1"]["cam_R_w2c"], d["1"]["cam_t_w2c"]
+    p.write_text(json.dumps(d))
+    r = tmp_path / "R"
+    with pytest.raises(OnboardingError, match="missing camera poses") as e:
+        onboarding.adopt_capture(r, 4, "down", bad)
+    assert e.value.file == str(p) and bad.is_dir() and not (r / "onboarding_static").exists()
+    seq = onboarding.adopt_capture(r, 4, "down", scene)
+    assert seq == r / "onboarding_static" / "obj_000004_down" and not scene.exists()
+    assert (seq / "capture_report.json").is_file()
+    s = onboarding.check_sequence(seq, obj_id=4, require_masks=False)
+    assert not s.has_masks and s.has_poses and s.side == "down"
+    with pytest.raises(OnboardingError, match="no mask"):
+        onboarding.check_sequence(seq)
+    shutil.copytree(seq, scene)
+    with pytest.raises(OnboardingError, match="exists") as e:
+        onboarding.adopt_capture(r, 4, "down", scene)
+    assert e.value.file == str(seq) and scene.is_dir()
+    assert onboarding.adopt_capture(r, 4, "down", scene, overwrite=True) == seq and not scene.exists()
+    assert sorted(p.name for p in seq.parent.iterdir()) == ["obj_000004_down"]

@@ -1,7 +1,7 @@
 """Up + down onboarding captures merged into one model (nerfpose.reconstruct.onboard) against the up capture alone.
 
-Per object (the built-in ``box`` and the YCB banana and scissors of ../shared/data, each with a distinct
-underside):
+Per object (the built-in ``box``, the YCB banana and scissors and LM-O's duck of ../shared/data, each with a
+distinct underside):
 two synthetic captures of the same object (nerfpose.synth.generate: ``--frames`` hemisphere frames each,
 the second ``flip``: resting on another stable face), written as BOP onboarding sequences
 ``onboarding_static/obj_000001_up|down`` with their exact masks and camera poses, then
@@ -52,6 +52,8 @@ OBJECTS = {
     "box": dict(object="box"),
     "banana": dict(object=str(SHARED / "ycb_textured_meshes_pybullet" / "YcbBanana"), mesh_units="m"),
     "scissors": dict(object=str(SHARED / "ycb_textured_meshes_pybullet" / "YcbScissors"), mesh_units="m"),
+    # LM-O's duck (obj 9; vertex colours, mm, +z up as it stands on its flat base)
+    "duck": dict(object=str(SHARED / "bop" / "lmo" / "models" / "obj_000009.ply"), mesh_units="mm"),
 }
 UNDERSIDE_FRAC = 0.2
 
@@ -198,7 +200,7 @@ def table(rows: list[dict], args) -> str:
                  f"capture) to the model's surface. Load average before -> after on "
                  f"{os.cpu_count()} cores: {loads}. Tuning: the registration's tie rule (`ambiguity_rel`, the "
                  f"`tie_break` choice) was set looking at the box capture of seed 0 (tuning data for it); nothing "
-                 f"was tuned on the banana or the scissors.")
+                 f"was tuned on the banana, the scissors or the duck.")
     return "\n".join(lines)
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -62,13 +63,20 @@ def train_root(root: Path, scenes: list[tuple[Path, Path]], recon: Path) -> Path
     return root
 
 
-def run(cmd: list[str], log: Path) -> float:
-    t = time.perf_counter()
+def run(cmd: list[str], log: Path) -> list[float]:
+    """Run ``cmd`` (output to ``log``); [wall s, CPU s (user + sys of the child)]."""
+    t, c = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     with open(log, "w") as f:
         r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "NERFPOSE_PROGRESS": "0"})
     if r.returncode != 0:
         raise SystemExit(f"failed ({r.returncode}): {' '.join(cmd)}; see {log}")
-    return time.perf_counter() - t
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return [time.perf_counter() - t, (c1.ru_utime - c.ru_utime) + (c1.ru_stime - c.ru_stime)]
+
+
+def _fmt_time(v) -> str:
+    """A timings.json value: wall s, or [wall s, CPU s] (older files hold the wall time alone)."""
+    return f"{v[0]:.0f} ({v[1]:.0f} CPU)" if isinstance(v, list) else f"{v:.0f}"
 
 
 def add_score(csv: Path, test_gt: Path, A: np.ndarray, pts: np.ndarray, diam: float, symmetric: bool) -> dict:
@@ -114,7 +122,7 @@ def run_object(name: str, args) -> dict:
         tests[tag] = d / "gt"
     up_scene = caps["up"] / "train" / "000001"
     uponly = w / "UPONLY"
-    tfile = w / "timings.json"  # wall s of the steps run so far (a re-run only scores what exists)
+    tfile = w / "timings.json"  # [wall s, CPU s] of the steps run so far (a re-run only scores what exists)
     timings = json.loads(tfile.read_text()) if tfile.is_file() else {}
     if not (uponly / "models" / "obj_000001.ply").is_file():
         timings["reconstruct_up_only_s"] = run(
@@ -169,6 +177,7 @@ def main(argv=None) -> int:
     ap.add_argument("--test-views", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--record", default=None, metavar="SECTION")
+    ap.add_argument("--note", default="", help="a sentence for the table's text (which data are tuning / held-out)")
     args = ap.parse_args(argv)
     load0, t0 = os.getloadavg()[0], time.perf_counter()
     rows, timings = [], {}
@@ -188,9 +197,10 @@ def main(argv=None) -> int:
               f"{args.test_views} held-out test views per set (one occluder each; 'other face': the object resting as "
               f"in the down capture, `synth --flip`, seed {args.seed + 100}). ADD-S for the box (symmetric), ADD "
               f"otherwise; each pipeline's predictions mapped to the GT frame by its one rigid alignment from its up "
-              f"frames. Wall s (when each step ran): " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())
+              f"frames. Wall s (CPU s; when each step ran): "
+              + ", ".join(f"{k} {_fmt_time(v)}" for k, v in timings.items())
               + f"; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, this run "
-              f"{time.perf_counter() - t0:.0f} s."]
+              f"{time.perf_counter() - t0:.0f} s." + (f" {args.note}" if args.note else "")]
     text = "\n".join(lines)
     print(text)
     if args.record:

@@ -81,6 +81,22 @@ def pose_errors(pseudo: dict, gt: dict, A: np.ndarray, syms: list[np.ndarray], d
     return np.array(rots), np.array(trs)
 
 
+def registration_error(T: np.ndarray, B_u: np.ndarray, B_d: np.ndarray, syms: list[np.ndarray], gt_v: np.ndarray,
+                       diam: float) -> tuple[float, float]:
+    """A registration ``up_world_from_down_world`` against the GT turn-over (``B_u``, ``B_d``: GT
+    board_from_obj of the two captures), the GT symmetry nearest in rotation: (rotation error deg, mean
+    displacement of the GT model's vertices in % of ``diam``)."""
+    reg_deg, reg_pct = 1e9, 1e9
+    for S in syms:
+        Tg = B_u @ np.linalg.inv(B_d @ S)
+        a = float(rotation_angle_deg(T[:3, :3], Tg[:3, :3]))
+        p_down = gt_v @ B_d[:3, :3].T + B_d[:3, 3]  # the GT model in the down world
+        d = float(np.linalg.norm(p_down @ (T[:3, :3] - Tg[:3, :3]).T + (T[:3, 3] - Tg[:3, 3]), axis=1).mean())
+        if a < reg_deg:
+            reg_deg, reg_pct = a, d / diam * 100
+    return reg_deg, reg_pct
+
+
 def underside_distance(gt_v, gt_f, gt_board_from_obj, v, f, n: int = 30000) -> float:
     """Mean distance (mm) from GT surface samples on the underside (lowest UNDERSIDE_FRAC of the height
     in the up capture's board frame) to the model's triangles (same frame as the GT)."""
@@ -119,16 +135,7 @@ def run_object(name: str, work: Path, args) -> dict | None:
     B_u = np.asarray(caps["up"].info["board_from_obj"])
     B_d = np.asarray(caps["down"].info["board_from_obj"])
     syms = _sym_list(obj)
-    # registration against the GT turn-over, at the model's vertices (symmetry-aware)
-    T = res.up_world_from_down_world
-    reg_deg, reg_pct = 1e9, 1e9
-    for S in syms:
-        Tg = B_u @ np.linalg.inv(B_d @ S)
-        a = float(rotation_angle_deg(T[:3, :3], Tg[:3, :3]))
-        p_down = gt_v @ B_d[:3, :3].T + B_d[:3, 3]  # the GT model in the down world
-        d = float(np.linalg.norm(p_down @ (T[:3, :3] - Tg[:3, :3]).T + (T[:3, 3] - Tg[:3, 3]), axis=1).mean())
-        if a < reg_deg:
-            reg_deg, reg_pct = a, d / diam * 100
+    reg_deg, reg_pct = registration_error(res.up_world_from_down_world, B_u, B_d, syms, gt_v, diam)
     seqs = {s: onboarding.sequence_dir(out, 1, s) for s in ("up", "down")}
     pseudo = {s: bop_io.load_scene_gt(seqs[s] / "scene_gt.json") for s in seqs}
     gt = {s: bop_io.load_scene_gt(caps[s].train_scene / "scene_gt.json") for s in seqs}

@@ -15,6 +15,9 @@ An object on a board never shows its underside; BOP's model-free onboarding film
    (``ambiguity_iou``, ``ambiguity_rel``) are indistinguishable (a symmetric shape): the best (or,
    ``tie_break="turn_over"``, the one under which the down capture rests on another face, as the
    protocol turns the object over) is used, and the distinct others (rotations more than ``ambiguity_deg`` apart) are reported as an ambiguous fit;
+   the used fit's translation is then polished by the same silhouette agreement
+   (:func:`refine_translation`: ICP meets the up model's board closure, exact, with the down model's
+   seen faces, which a short fit puts a little outside the surface);
 3. fits one field to all frames of both captures in the up capture's world (down cameras:
    ``cam_from_down_world @ down_world_from_up_world``), the down frames' initial light from their own
    board's up; exports one mesh (not closed by a floor: the underside is seen), models_info, the
@@ -79,6 +82,9 @@ class OnboardConfig:
         single_iters: iterations of each capture's own fit (None: the fit's ``iters``).
         single_surface: each capture's own fit has the surface stage (False: density only, faster; its
             model only serves the registration and the comparison).
+        refine_step_frac, refine_min_mm, refine_evals: the chosen fit's translation polished by the
+            silhouettes (:func:`refine_translation`): first step (share of the diameter), last step
+            (mm), most IoU evaluations; ``refine_evals=0`` keeps the ICP fit as it is.
     """
 
     voxel_frac: float = 0.02
@@ -97,6 +103,9 @@ class OnboardConfig:
     seen_tol_frac: float = 0.01
     single_iters: int | None = None
     single_surface: bool = False
+    refine_step_frac: float = 0.02
+    refine_min_mm: float = 0.25
+    refine_evals: int = 40
 
 
 # --------------------------------------------------------------------------------------------------
@@ -262,6 +271,41 @@ def choose_candidate(cands: list[Candidate], ocfg: OnboardConfig) -> tuple[Candi
     ambiguous = [c for c in tied if c is not best
                  and float(rotation_angle_deg(best.T[:3, :3], c.T[:3, :3])) > ocfg.ambiguity_deg]
     return best, ambiguous, gap
+
+
+def refine_translation(T: np.ndarray, score, step_mm: float, min_mm: float, max_evals: int
+                       ) -> tuple[np.ndarray, float, float, int]:
+    """The translation of ``T`` (4, 4) polished by a compass search on ``score(T)`` (higher is better):
+    steps of ``step_mm`` along +-x, +-y, +-z of the target frame, the best improving one taken, the step
+    halved when none improves, until it is below ``min_mm`` or ``max_evals`` scores were taken. The
+    rotation is kept. Returns (T, score before, score after, evaluations).
+
+    Why: ICP fits the down model's seen points to the whole up model, including the up model's closure
+    at its board, which lies exactly on the plane the object stood on, while the seen faces of a short
+    fit lie a little outside the true surface (a density-only field is a few mm too large). Under a
+    turn-over the down capture's seen face meets that closure, so the fit is off by the bias along the
+    up direction; the silhouettes of both captures' views measure the object's extent directly.
+    """
+    T = np.asarray(T, np.float64).copy()
+    s0 = best = float(score(T))
+    n, step = 1, float(step_mm)
+    dirs = np.concatenate([np.eye(3), -np.eye(3)])
+    while step >= min_mm and n < max_evals:
+        trial = None
+        for d in dirs:
+            if n >= max_evals:
+                break
+            Tc = T.copy()
+            Tc[:3, 3] += step * d
+            v = float(score(Tc))
+            n += 1
+            if v > best + 1e-6 and (trial is None or v > trial[0]):
+                trial = (v, Tc)
+        if trial is None:
+            step /= 2
+        else:
+            best, T = trial
+    return T, s0, best, n
 
 
 def _views(scene: SceneData, n: int) -> np.ndarray:
@@ -486,15 +530,30 @@ def reconstruct_onboarding(root: str | Path, obj_id: int, out: str | Path | None
             c.iou_down = silhouette_iou(vu, models["up"].faces, scenes["down"], idn, np.linalg.inv(c.T))
         scored = sorted(cands[:12], key=lambda c: -c.iou)
         best, ambiguous, gap = choose_candidate(scored, ocfg)
+        refined = None
+        if ocfg.refine_evals > 0:
+
+            def agreement(Tc):
+                return 0.5 * (silhouette_iou(vd, models["down"].faces, scenes["up"], iu, Tc)
+                              + silhouette_iou(vu, models["up"].faces, scenes["down"], idn, np.linalg.inv(Tc)))
+
+            T_ref, s0, s1, n_ev = refine_translation(best.T, agreement, ocfg.refine_step_frac * diam,
+                                                     ocfg.refine_min_mm, ocfg.refine_evals)
+            refined = {"moved_mm": [float(x) for x in T_ref[:3, 3] - best.T[:3, 3]], "iou_before": s0,
+                       "iou_after": s1, "evaluations": n_ev}
+            best = Candidate(T_ref, f"{best.source}+silhouettes", best.fitness, best.rmse_mm,
+                             silhouette_iou(vd, models["down"].faces, scenes["up"], iu, T_ref),
+                             silhouette_iou(vu, models["up"].faces, scenes["down"], idn, np.linalg.inv(T_ref)))
         timings["register_s"] = time.perf_counter() - t
         T = best.T
         res.up_world_from_down_world, res.candidates = T, scored
         report["registration"] = {
             "method": "FPFH + RANSAC (open3d) and principal-axis starts, point-to-plane ICP, scored by silhouette "
-                      "agreement in both captures' frames",
+                      "agreement in both captures' frames; the used fit's translation polished by it",
             "voxel_mm": voxel, "floor_band_mm": band, "points": [len(src), len(dst)],
             "best": {**best.to_dict(), "turn_over_deg": turn_over_deg(best.T)},
             "tied_within_iou": gap,
+            "refined": refined,
             "tie_break": ocfg.tie_break,
             "ambiguous": bool(ambiguous),
             "ambiguous_fits": [{**c.to_dict(), "angle_to_best_deg": float(rotation_angle_deg(best.T[:3, :3], c.T[:3, :3])),

@@ -110,3 +110,35 @@ def test_symmetric_ties_take_the_turn_over_and_are_reported():
     # no tie: the best silhouettes win whatever the turn-over
     best, amb, _ = choose_candidate([c_keep, c_far], OnboardConfig(tie_break="turn_over"))
     assert best is c_keep and amb == []
+
+
+def test_silhouette_polish_of_a_registrations_translation():
+    """refine_translation: a fit 3.5 mm off (mostly along the up axis, as a turned-over fit of biased
+    models is) comes back to within 0.6 mm by the silhouettes alone, the rotation kept; a fit already
+    right stays where it is; the evaluations stay within the budget."""
+    from nerfpose.reconstruct.onboard import refine_translation
+
+    obj = get_object("box")
+    W, H = 320, 240
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    T = _ring_views(6, np.zeros(3), 400.0, K)
+    rend = MeshRenderer(obj.vertices, obj.faces)
+    masks = np.stack([rend.render(K, t, W, H).full("mask", False) for t in T])
+    scene = SceneData(scene_dir=None, im_ids=np.arange(6), rgb=np.zeros((6, H, W, 3), np.uint8), mask=masks,
+                      K=np.repeat(K[None], 6, 0), cam_from_world=T, box_centre=np.zeros((6, 2)), scale=1.0,
+                      orig_size=(W, H))
+    idx = np.arange(6)
+
+    def score(Tc):
+        return silhouette_iou(obj.vertices, obj.faces, scene, idx, Tc)
+
+    R = rotvec_to_R(np.array([0.0, 0.0, 0.01]))
+    off = make_T(R, np.array([1.0, -1.0, 3.2]))
+    Tr, s0, s1, n = refine_translation(off, score, 2.5, 0.25, 60)
+    assert np.allclose(Tr[:3, :3], R) and s1 > s0 and n <= 60
+    assert np.linalg.norm(Tr[:3, 3]) < 0.6 and np.linalg.norm(off[:3, 3]) > 3
+    T0, a, b, n0 = refine_translation(np.eye(4), score, 2.5, 0.25, 60)
+    assert np.allclose(T0, np.eye(4)) and a == b == pytest.approx(1.0)
+    assert n0 == 1 + 6 * 4  # one full compass of six per step size 2.5 .. 0.3125, none better
+    _, _, _, n1 = refine_translation(off, score, 2.5, 0.25, 5)
+    assert n1 == 5

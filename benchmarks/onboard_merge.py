@@ -226,6 +226,7 @@ def main(argv=None) -> int:
     ap.add_argument("--record", default=None, metavar="SECTION", help="write the table into RESULTS.md")
     ap.add_argument("--rows-from", nargs="*", default=[], metavar="ROW_JSON",
                     help="rows of earlier runs of this script (WORK/OBJECT/row.json) to add to the table")
+    ap.add_argument("--note", default="", help="a sentence for the table's text")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     work = Path(args.work)
@@ -236,7 +237,7 @@ def main(argv=None) -> int:
             rows.append(r)
             print(table([r], args).split("\n\n")[0], flush=True)
     rows += [json.loads(Path(f).read_text()) for f in args.rows_from]
-    text = table(rows, args)
+    text = table(rows, args) + (f" {args.note}" if args.note else "")
     print(text)
     if args.record and rows:
         from results import record

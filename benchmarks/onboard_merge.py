@@ -1,7 +1,7 @@
 """Up + down onboarding captures merged into one model (nerfpose.reconstruct.onboard) against the up capture alone.
 
-Per object (the built-in ``box`` and the YCB banana and scissors of ../shared/data, each with a distinct
-underside):
+Per object (the built-in ``box``, the YCB banana and scissors and LM-O's duck of ../shared/data, each with a
+distinct underside):
 two synthetic captures of the same object (nerfpose.synth.generate: ``--frames`` hemisphere frames each,
 the second ``flip``: resting on another stable face), written as BOP onboarding sequences
 ``onboarding_static/obj_000001_up|down`` with their exact masks and camera poses, then
@@ -52,6 +52,8 @@ OBJECTS = {
     "box": dict(object="box"),
     "banana": dict(object=str(SHARED / "ycb_textured_meshes_pybullet" / "YcbBanana"), mesh_units="m"),
     "scissors": dict(object=str(SHARED / "ycb_textured_meshes_pybullet" / "YcbScissors"), mesh_units="m"),
+    # LM-O's duck (obj 9; vertex colours, mm, +z up as it stands on its flat base)
+    "duck": dict(object=str(SHARED / "bop" / "lmo" / "models" / "obj_000009.ply"), mesh_units="mm"),
 }
 UNDERSIDE_FRAC = 0.2
 
@@ -77,6 +79,22 @@ def pose_errors(pseudo: dict, gt: dict, A: np.ndarray, syms: list[np.ndarray], d
         rots.append(best[0])
         trs.append(best[1])
     return np.array(rots), np.array(trs)
+
+
+def registration_error(T: np.ndarray, B_u: np.ndarray, B_d: np.ndarray, syms: list[np.ndarray], gt_v: np.ndarray,
+                       diam: float) -> tuple[float, float]:
+    """A registration ``up_world_from_down_world`` against the GT turn-over (``B_u``, ``B_d``: GT
+    board_from_obj of the two captures), the GT symmetry nearest in rotation: (rotation error deg, mean
+    displacement of the GT model's vertices in % of ``diam``)."""
+    reg_deg, reg_pct = 1e9, 1e9
+    for S in syms:
+        Tg = B_u @ np.linalg.inv(B_d @ S)
+        a = float(rotation_angle_deg(T[:3, :3], Tg[:3, :3]))
+        p_down = gt_v @ B_d[:3, :3].T + B_d[:3, 3]  # the GT model in the down world
+        d = float(np.linalg.norm(p_down @ (T[:3, :3] - Tg[:3, :3]).T + (T[:3, 3] - Tg[:3, 3]), axis=1).mean())
+        if a < reg_deg:
+            reg_deg, reg_pct = a, d / diam * 100
+    return reg_deg, reg_pct
 
 
 def underside_distance(gt_v, gt_f, gt_board_from_obj, v, f, n: int = 30000) -> float:
@@ -117,16 +135,7 @@ def run_object(name: str, work: Path, args) -> dict | None:
     B_u = np.asarray(caps["up"].info["board_from_obj"])
     B_d = np.asarray(caps["down"].info["board_from_obj"])
     syms = _sym_list(obj)
-    # registration against the GT turn-over, at the model's vertices (symmetry-aware)
-    T = res.up_world_from_down_world
-    reg_deg, reg_pct = 1e9, 1e9
-    for S in syms:
-        Tg = B_u @ np.linalg.inv(B_d @ S)
-        a = float(rotation_angle_deg(T[:3, :3], Tg[:3, :3]))
-        p_down = gt_v @ B_d[:3, :3].T + B_d[:3, 3]  # the GT model in the down world
-        d = float(np.linalg.norm(p_down @ (T[:3, :3] - Tg[:3, :3]).T + (T[:3, 3] - Tg[:3, 3]), axis=1).mean())
-        if a < reg_deg:
-            reg_deg, reg_pct = a, d / diam * 100
+    reg_deg, reg_pct = registration_error(res.up_world_from_down_world, B_u, B_d, syms, gt_v, diam)
     seqs = {s: onboarding.sequence_dir(out, 1, s) for s in ("up", "down")}
     pseudo = {s: bop_io.load_scene_gt(seqs[s] / "scene_gt.json") for s in seqs}
     gt = {s: bop_io.load_scene_gt(caps[s].train_scene / "scene_gt.json") for s in seqs}
@@ -198,7 +207,7 @@ def table(rows: list[dict], args) -> str:
                  f"capture) to the model's surface. Load average before -> after on "
                  f"{os.cpu_count()} cores: {loads}. Tuning: the registration's tie rule (`ambiguity_rel`, the "
                  f"`tie_break` choice) was set looking at the box capture of seed 0 (tuning data for it); nothing "
-                 f"was tuned on the banana or the scissors.")
+                 f"was tuned on the banana, the scissors or the duck.")
     return "\n".join(lines)
 
 
@@ -217,6 +226,7 @@ def main(argv=None) -> int:
     ap.add_argument("--record", default=None, metavar="SECTION", help="write the table into RESULTS.md")
     ap.add_argument("--rows-from", nargs="*", default=[], metavar="ROW_JSON",
                     help="rows of earlier runs of this script (WORK/OBJECT/row.json) to add to the table")
+    ap.add_argument("--note", default="", help="a sentence for the table's text")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     work = Path(args.work)
@@ -227,7 +237,7 @@ def main(argv=None) -> int:
             rows.append(r)
             print(table([r], args).split("\n\n")[0], flush=True)
     rows += [json.loads(Path(f).read_text()) for f in args.rows_from]
-    text = table(rows, args)
+    text = table(rows, args) + (f" {args.note}" if args.note else "")
     print(text)
     if args.record and rows:
         from results import record

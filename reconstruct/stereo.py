@@ -315,3 +315,36 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
     log.debug("stereo carving: %d -> %d voxels (%d depth pixels, %d agreeing, %d views)",
               stats.before, stats.after, stats.depth_px, stats.kept_px, N)
     return out, stats
+
+
+def free_bound(depth_pad: torch.Tensor, frame: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
+               offset: torch.Tensor | None, radius_px: float) -> torch.Tensor:
+    """The depth (camera z, mm) in front of which a ray is free: the nearest confirmed depth among the
+    pixel centres closer than ``radius_px`` (in x and in y) to the ray's point on the image.
+
+    A ray through a pixel's centre (``offset`` 0) with ``radius_px`` 1 is bounded by that pixel's own
+    depth; a ray at a sub-pixel offset by the nearest of the four centres around it (its bilinear
+    stencil), so a depth step between two pixels bounds the ray by the nearer side. 1.5 at the centre is
+    the whole 3 x 3 neighbourhood (on a wall seen obliquely that lies a few millimetres in front of the
+    wall: the space there stays unconstrained).
+
+    Args:
+        depth_pad: (N, H + 2, W + 2) confirmed depths with a one-pixel border, +inf where none.
+        frame, u, v: (R,) long, a ray's view and pixel. offset: (R, 2) px of the ray's point from the
+            pixel centre (None: 0). radius_px: see above.
+    Returns:
+        (R,) float, +inf where no depth bounds the ray.
+    """
+    best = torch.full(frame.shape, math.inf, dtype=depth_pad.dtype, device=depth_pad.device)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            d = depth_pad[frame, v + 1 + dv, u + 1 + du]
+            if offset is None:
+                near = max(abs(du), abs(dv)) < radius_px
+                if not near:
+                    continue
+            else:
+                near = ((du - offset[:, 0]).abs() < radius_px) & ((dv - offset[:, 1]).abs() < radius_px)
+                d = torch.where(near, d, torch.tensor(math.inf, dtype=d.dtype, device=d.device))
+            best = torch.minimum(best, d)
+    return best

@@ -148,6 +148,11 @@ class ReconstructConfig:
     free_margin_mm: float = 2.0
     """Distance in front of a confirmed stereo depth that the free-space term leaves alone (the depth's
     step and agreement tolerance)."""
+    free_px: float = 1.0
+    """How far (px, in x and in y) from a ray's point on the image a confirmed depth bounds the ray
+    (:func:`nerfpose.reconstruct.stereo.free_bound`): 1, a ray through a pixel's centre is bounded by that
+    pixel's depth and a sub-pixel ray by the nearest of the four centres around it; 1.5, the nearest of
+    the 3 x 3 neighbourhood (a few millimetres in front of a wall seen obliquely)."""
     carve_views: int = 40
     """Views (evenly spaced) that ``photo_carve`` and ``stereo_carve`` compare (their time grows with them)."""
     carve_ratio: float = 2.5
@@ -447,23 +452,37 @@ class Reconstructor:
             self.pool_bg = torch.as_tensor(bg[fr, vs, us], device=dev)
 
     def _free_distances(self, fr: np.ndarray, us: np.ndarray, vs: np.ndarray) -> torch.Tensor | None:
-        """Per pool pixel (frame ``fr``, pixel ``us``, ``vs``), the distance (mm) along its ray in front of
-        which the field should be empty: the stereo depth confirmed there (the nearest in its 3 x 3
-        neighbourhood, as a ray through the pixel's area may meet a nearer surface at a step), less
-        ``free_margin_mm``; -inf without one. None when the free-space term is off."""
+        """Per pool pixel (frame ``fr``, pixel ``us``, ``vs``): whether the free-space term bounds its rays
+        (the stereo depth confirmed there), and the maps that :meth:`_free_t` reads: the confirmed depths
+        of the carving's views, padded (``self._free_depth`` (N, H + 2, W + 2), +inf where none), and the
+        length along the ray per millimetre of depth (``self.pool_ray_len``). None when the term is off."""
         st = self.stereo_stats
         if st is None or st.depth is None or self.cfg.w_free <= 0:
             return None
-        depth = np.full((len(self.scene.im_ids),) + st.depth.shape[1:], -np.inf)
-        known = np.isfinite(st.depth)
-        neg = torch.as_tensor(-np.where(known, st.depth, np.inf))[:, None]
-        pooled = -F.max_pool2d(neg, 3, 1, 1)[:, 0].numpy()
-        depth[self._stereo_views] = np.where(known, pooled, -np.inf)
+        N = len(self.scene.im_ids)
+        depth = np.full((N,) + tuple(np.asarray(st.depth.shape[1:]) + 2), np.inf, np.float32)
+        depth[self._stereo_views, 1:-1, 1:-1] = np.where(np.isfinite(st.depth), st.depth, np.inf)
+        self._free_depth = torch.as_tensor(depth, device=self.device)
         Kinv = np.linalg.inv(self.scene.K)[fr]  # (M, 3, 3)
         uv1 = np.stack([us, vs, np.ones_like(us)], -1).astype(np.float64)
         ray_len = np.linalg.norm(np.einsum("mij,mj->mi", Kinv, uv1), axis=1)  # mm along the ray per mm of z
-        t = depth[fr, vs, us] * ray_len - self.cfg.free_margin_mm
-        return torch.as_tensor(t.astype(np.float32), device=self.device)
+        self.pool_ray_len = torch.as_tensor(ray_len.astype(np.float32), device=self.device)
+        return torch.as_tensor(np.isfinite(depth[fr, vs + 1, us + 1]), device=self.device)
+
+    def _free_t(self, idx: torch.Tensor, offset: torch.Tensor | None, group: int) -> torch.Tensor | None:
+        """Per ray (pool pixels ``idx``, ``group`` rays each at ``offset`` (R, 2) px from the centre, None:
+        at it), the distance along the ray in front of which the field should be empty: the confirmed depth
+        that bounds it (``free_px``), less ``free_margin_mm``; -inf where its pixel has no depth."""
+        if self.pool_free is None:
+            return None
+        from nerfpose.reconstruct.stereo import free_bound
+
+        uv = self.pool_uv[idx].long()
+        rep = (lambda x: x.repeat_interleave(group, 0)) if group > 1 else (lambda x: x)
+        d = free_bound(self._free_depth, rep(self.pool_frame[idx]), rep(uv[:, 0]), rep(uv[:, 1]),
+                       None if offset is None else offset.to(self._free_depth.dtype), self.cfg.free_px)
+        t = d * rep(self.pool_ray_len[idx]) - self.cfg.free_margin_mm
+        return torch.where(rep(self.pool_free[idx]) & torch.isfinite(t), t, torch.tensor(-math.inf, device=t.device))
 
     @torch.no_grad()
     def _rescale_density(self, k: float) -> None:
@@ -603,12 +622,13 @@ class Reconstructor:
         else:
             idx = torch.randint(len(self.pool_frame), (max(1, cfg.rays // ss),), generator=self.gen, device=self.device)
         frame = self.pool_frame[idx]
-        uv = self.pool_uv[idx].repeat_interleave(ss, 0) + subpixel_offsets(len(idx), ss, self.gen, self.device)
+        offset = subpixel_offsets(len(idx), ss, self.gen, self.device)
+        uv = self.pool_uv[idx].repeat_interleave(ss, 0) + offset
         o, d = self._rays(frame.repeat_interleave(ss, 0), uv)
         near, far = sample_interval(o.detach(), d.detach(), self.field, o.detach().norm(dim=-1), self.s)
         step = self.field.sample_step_mm if surface else cfg.step_ratio * self.field.voxel_mm
         bg = self.pool_bg[idx].float() / 255.0 if self.pool_bg is not None else None
-        free_t = None if self.pool_free is None else self.pool_free[idx].repeat_interleave(ss, 0)
+        free_t = self._free_t(idx, offset if ss > 1 else None, ss)
         b = render_rays(self.field, o, d, near, far, step, generator=self.gen, t_cut=cfg.t_cut,
                         rgb_geometry_grad=self.rgb_geometry_grad(), shading=self.shading(frame),
                         group=ss, background=bg, free_t=free_t)

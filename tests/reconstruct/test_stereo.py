@@ -193,3 +193,54 @@ def test_free_space_opacity_is_what_lies_in_front_of_the_depth():
     b.front[3].backward()
     rows, grad = f.take_grads()
     assert len(rows) and float(grad[:, 0].abs().sum()) > 0
+
+
+def test_free_bound_is_the_nearest_depth_of_the_rays_own_stencil():
+    """A ray through a pixel's centre is bounded by that pixel's confirmed depth, not by the nearest of
+    its 3 x 3 neighbourhood (on a wall seen obliquely, here 4 mm of depth per pixel, that lies 4 mm in
+    front of the wall); a sub-pixel ray by the nearest of the four centres around it; no depth: +inf."""
+    from nerfpose.reconstruct.stereo import free_bound
+
+    H, W = 6, 8
+    depth = 100.0 + 4.0 * np.arange(W)[None].repeat(H, 0) + 0.5 * np.arange(H)[:, None]  # an oblique plane
+    depth[0, 0] = np.inf  # no depth confirmed there
+    pad = torch.full((1, H + 2, W + 2), float("inf"), dtype=torch.float64)
+    pad[0, 1:-1, 1:-1] = torch.as_tensor(depth)
+    u = torch.tensor([3, 3, 3, 3, 0])
+    v = torch.tensor([2, 2, 2, 2, 0])
+    f = torch.zeros(5, dtype=torch.long)
+    centred = free_bound(pad, f, u, v, None, 1.0)
+    assert torch.allclose(centred[:4], torch.tensor(depth[2, 3]).double()) and torch.isinf(centred[4])
+    assert torch.allclose(free_bound(pad, f, u, v, None, 1.5)[:4], torch.tensor(depth[1, 2]).double())
+    off = torch.tensor([[0.3, 0.2], [-0.3, 0.2], [0.3, -0.2], [-0.3, -0.2], [0.0, 0.0]], dtype=torch.float64)
+    got = free_bound(pad, f, u, v, off, 1.0)
+    want = [depth[2, 3], depth[2, 2], depth[1, 3], depth[1, 2]]  # the stencil's nearest (left / up)
+    assert torch.allclose(got[:4], torch.tensor(want)) and torch.isinf(got[4])
+
+
+def test_fit_bounds_each_ray_by_its_own_pixels_depth(tmp_path):
+    """The fit's free-space distance of a pixel-centred ray is its own pixel's confirmed depth (along the
+    ray, less the margin); a view without depths has none (-inf)."""
+    from scenegen import make_scene
+
+    from nerfpose.reconstruct.scene import load_scene
+    from nerfpose.reconstruct.train import ReconstructConfig, Reconstructor
+
+    torch.set_num_threads(1)
+    make_scene(tmp_path / "cup", "cup", n_views=12, width=120, height=90, elev=(45.0, 65.0))
+    cfg = ReconstructConfig(iters=1, grid=(24,), stage_at=(0.0,), hull_res=32, surface_at=None, carve_views=6,
+                            free_margin_mm=1.5)
+    rec = Reconstructor(load_scene(tmp_path / "cup"), cfg)
+    idx = torch.arange(len(rec.pool_frame))
+    t = rec._free_t(idx, None, 1)
+    fr, uv = rec.pool_frame.numpy(), rec.pool_uv.numpy().astype(int)
+    full = np.full((len(rec.scene.im_ids),) + rec.stereo_stats.depth.shape[1:], np.nan)
+    full[rec._stereo_views] = rec.stereo_stats.depth
+    own = full[fr, uv[:, 1], uv[:, 0]]
+    has = np.isfinite(own)
+    assert has.sum() > 100
+    want = own[has] * rec.pool_ray_len.numpy()[has] - 1.5
+    assert np.allclose(t.numpy()[has], want, atol=1e-3)
+    assert torch.isinf(t[torch.as_tensor(~has)]).all()
+    unused = ~np.isin(fr, rec._stereo_views)
+    assert unused.any() and torch.isinf(t[torch.as_tensor(unused)]).all()

@@ -153,8 +153,11 @@ class ReconstructConfig:
     (:func:`nerfpose.reconstruct.stereo.free_bound`): 1, a ray through a pixel's centre is bounded by that
     pixel's depth and a sub-pixel ray by the nearest of the four centres around it; 1.5, the nearest of
     the 3 x 3 neighbourhood (a few millimetres in front of a wall seen obliquely)."""
-    carve_views: int = 40
-    """Views (evenly spaced) that ``photo_carve`` and ``stereo_carve`` compare (their time grows with them)."""
+    carve_views: int = 100
+    """Views (evenly spaced; all of them in a capture of up to this many) that ``photo_carve`` and
+    ``stereo_carve`` compare, and so the views whose rays the free-space term bounds (their time grows
+    with them). The space low in a cavity is seen by few views and few of its pixels get a depth that
+    counts: every view's rays add constraints there."""
     carve_ratio: float = 2.5
     """``photo_carve``'s threshold: this many times the colour spread of the mask-decided surface."""
     w_centre: float = 1.0

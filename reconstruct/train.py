@@ -148,11 +148,13 @@ class ReconstructConfig:
     free_margin_mm: float = 2.0
     """Distance in front of a confirmed stereo depth that the free-space term leaves alone (the depth's
     step and agreement tolerance)."""
-    free_px: float = 1.0
+    free_px: float = 1.5
     """How far (px, in x and in y) from a ray's point on the image a confirmed depth bounds the ray
-    (:func:`nerfpose.reconstruct.stereo.free_bound`): 1, a ray through a pixel's centre is bounded by that
-    pixel's depth and a sub-pixel ray by the nearest of the four centres around it; 1.5, the nearest of
-    the 3 x 3 neighbourhood (a few millimetres in front of a wall seen obliquely)."""
+    (:func:`nerfpose.reconstruct.stereo.free_bound`): 1.5, the nearest of the 3 x 3 neighbourhood (safe
+    against a depth found behind the surface, but a few millimetres in front of a wall seen obliquely);
+    1, a ray through a pixel's centre is bounded by that pixel's depth and a sub-pixel ray by the nearest
+    of the four centres around it: opt-in, it opens a mug's cavity much further but carves into thin
+    shells and convex surfaces where stereo errs behind them (figures: RESULTS.md, commit messages)."""
     carve_views: int = 100
     """Views (evenly spaced; all of them in a capture of up to this many) that ``photo_carve`` and
     ``stereo_carve`` compare, and so the views whose rays the free-space term bounds (their time grows

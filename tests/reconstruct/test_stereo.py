@@ -219,8 +219,9 @@ def test_free_bound_is_the_nearest_depth_of_the_rays_own_stencil():
 
 
 def test_fit_bounds_each_ray_by_its_own_pixels_depth(tmp_path):
-    """The fit's free-space distance of a pixel-centred ray is its own pixel's confirmed depth (along the
-    ray, less the margin); a view without depths has none (-inf)."""
+    """With ``free_px=1`` the fit's free-space distance of a pixel-centred ray is its own pixel's confirmed
+    depth (along the ray, less the margin), with the default 1.5 the nearest of its 3 x 3 neighbourhood;
+    a view without depths has none (-inf)."""
     from scenegen import make_scene
 
     from nerfpose.reconstruct.scene import load_scene
@@ -229,10 +230,13 @@ def test_fit_bounds_each_ray_by_its_own_pixels_depth(tmp_path):
     torch.set_num_threads(1)
     make_scene(tmp_path / "cup", "cup", n_views=12, width=120, height=90, elev=(45.0, 65.0))
     cfg = ReconstructConfig(iters=1, grid=(24,), stage_at=(0.0,), hull_res=32, surface_at=None, carve_views=6,
-                            free_margin_mm=1.5)
+                            free_margin_mm=1.5, free_px=1.0)
     rec = Reconstructor(load_scene(tmp_path / "cup"), cfg)
     idx = torch.arange(len(rec.pool_frame))
     t = rec._free_t(idx, None, 1)
+    rec.cfg.free_px = 1.5  # the default: the nearest of the 3 x 3 neighbourhood, never behind the own depth
+    t3 = rec._free_t(idx, None, 1)
+    assert (t3 <= t).all() and (t3 < t - 0.5).any()
     fr, uv = rec.pool_frame.numpy(), rec.pool_uv.numpy().astype(int)
     full = np.full((len(rec.scene.im_ids),) + rec.stereo_stats.depth.shape[1:], np.nan)
     full[rec._stereo_views] = rec.stereo_stats.depth

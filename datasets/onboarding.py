@@ -23,7 +23,6 @@ one (``capture --onboarding``; its masks come later, from ``nerfpose label`` run
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfpose.atomic import atomic_dir
+from nerfpose.atomic import atomic_dir, replace_dir
 from nerfpose.datasets import bop_io
 from nerfpose.errors import InputError
 
@@ -397,11 +396,5 @@ def adopt_capture(root: str | Path, obj_id: int, side: str, scene_dir: str | Pat
     _check(scene_dir, int(obj_id), side, require_poses=side != "dynamic", require_masks=False, gt_id=0,
            check_pixels=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        os.replace(scene_dir, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(scene_dir, out)
+    replace_dir(scene_dir, out)
     return out

@@ -47,16 +47,23 @@ def _ring_views(n, centre, dist, K):
     return np.stack(out)
 
 
-def test_silhouettes_and_surface_seen():
+def _box_ring_scene(W: int, H: int, f: float):
+    """(the built-in box, a SceneData of its exact masks from 6 ring views at 400 mm, focal ``f`` px, W x H)."""
     obj = get_object("box")
-    W, H = 96, 72
-    K = np.array([[90.0, 0, 47.5], [0, 90.0, 35.5], [0, 0, 1]])
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
     T = _ring_views(6, np.zeros(3), 400.0, K)
     rend = MeshRenderer(obj.vertices, obj.faces)
     masks = np.stack([rend.render(K, t, W, H).full("mask", False) for t in T])
     scene = SceneData(scene_dir=None, im_ids=np.arange(6), rgb=np.zeros((6, H, W, 3), np.uint8), mask=masks,
                       K=np.repeat(K[None], 6, 0), cam_from_world=T, box_centre=np.zeros((6, 2)), scale=1.0,
                       orig_size=(W, H))
+    return obj, scene
+
+
+def test_silhouettes_and_surface_seen():
+    W, H = 96, 72
+    obj, scene = _box_ring_scene(W, H, 90.0)
+    K, T = scene.K[0], scene.cam_from_world
     idx = np.arange(6)
     assert silhouette_iou(obj.vertices, obj.faces, scene, idx, np.eye(4)) == pytest.approx(1.0)
     off = make_T(np.eye(3), np.array([15.0, 0, 0]))
@@ -118,15 +125,7 @@ def test_silhouette_polish_of_a_registrations_translation():
     right stays where it is; the evaluations stay within the budget."""
     from nerfpose.reconstruct.onboard import refine_translation
 
-    obj = get_object("box")
-    W, H = 320, 240
-    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
-    T = _ring_views(6, np.zeros(3), 400.0, K)
-    rend = MeshRenderer(obj.vertices, obj.faces)
-    masks = np.stack([rend.render(K, t, W, H).full("mask", False) for t in T])
-    scene = SceneData(scene_dir=None, im_ids=np.arange(6), rgb=np.zeros((6, H, W, 3), np.uint8), mask=masks,
-                      K=np.repeat(K[None], 6, 0), cam_from_world=T, box_centre=np.zeros((6, 2)), scale=1.0,
-                      orig_size=(W, H))
+    obj, scene = _box_ring_scene(320, 240, 300.0)
     idx = np.arange(6)
 
     def score(Tc):

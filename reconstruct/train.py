@@ -448,7 +448,7 @@ class Reconstructor:
         self.pool_uv = torch.as_tensor(np.stack([us, vs], -1), dtype=torch.float64, device=dev)
         self.pool_rgb = torch.as_tensor(sc.rgb[fr, vs, us], device=dev)
         self.pool_mask = torch.as_tensor(sc.mask[fr, vs, us], device=dev)
-        self.pool_free = self._free_distances(fr, us, vs)
+        self.pool_free = self._free_maps(fr, us, vs)
         self.pool_bg = None
         if self.cfg.background:
             from nerfpose.reconstruct.scene import background_estimate
@@ -456,7 +456,7 @@ class Reconstructor:
             bg = np.stack([background_estimate(sc.rgb[i], sc.mask[i]) for i in range(len(sc.im_ids))])
             self.pool_bg = torch.as_tensor(bg[fr, vs, us], device=dev)
 
-    def _free_distances(self, fr: np.ndarray, us: np.ndarray, vs: np.ndarray) -> torch.Tensor | None:
+    def _free_maps(self, fr: np.ndarray, us: np.ndarray, vs: np.ndarray) -> torch.Tensor | None:
         """Per pool pixel (frame ``fr``, pixel ``us``, ``vs``): whether the free-space term bounds its rays
         (the stereo depth confirmed there), and the maps that :meth:`_free_t` reads: the confirmed depths
         of the carving's views, padded (``self._free_depth`` (N, H + 2, W + 2), +inf where none), and the

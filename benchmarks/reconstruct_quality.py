@@ -203,7 +203,7 @@ def concave_metrics(v_rec: np.ndarray, f_rec: np.ndarray, gt_mesh, masks: np.nda
     (``filled_pct``), inside the convex hull (``filled_cavity_pct``: the cavity itself) and outside it
     (``filled_above_pct``: over the opening, within the GT's box grown by a sixth of its size or the
     reconstruction's box); ``hull_filled_pct``: the same for the visual hull itself
-    (what the masks alone leave). ``cavity_ml``: the cavity's volume (ml).
+    (what the masks alone leave); nan without a cavity. ``cavity_ml``: the cavity's volume (ml).
     """
     from scipy import ndimage
     from scipy.spatial import ConvexHull, Delaunay, cKDTree
@@ -229,7 +229,8 @@ def concave_metrics(v_rec: np.ndarray, f_rec: np.ndarray, gt_mesh, masks: np.nda
     far = d_out > tau
     cavity = hull & far
     wrong = rec_in & far
-    cav = max(int(cavity.sum()), 1)
+    # a convex object has no cavity: its filled shares are undefined (nan), not a count over one voxel
+    cav = float(cavity.sum()) if cavity.any() else float("nan")
     out = {"cavity_ml": float(cavity.sum()) * vox ** 3 / 1000, "filled_pct": 100 * float(wrong.sum()) / cav,
            "filled_cavity_pct": 100 * float((wrong & hull).sum()) / cav,
            "filled_above_pct": 100 * float((wrong & ~hull).sum()) / cav,

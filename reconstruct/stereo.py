@@ -241,11 +241,93 @@ def agreeing_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray
     return out
 
 
+def fuse_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, band_mm: float = 3.0,
+                max_deg: float = 60.0, centre: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Each view's depths fused with the other views' (depth-map fusion, Merrell et al. 2007): the
+    other views' points are projected into the view (the nearest per pixel and view); those within
+    ``band_mm`` of the pixel's depth are observations of the same surface, and the fused depth is the
+    median of them and the pixel's own. Points more than ``band_mm`` in front say the depth lies behind
+    a surface another view sees (a free-space violation); where more views say so than agree, the
+    depth is dropped.
+
+    Why: a single view's depth is noisy (a millimetre or two at these baselines), and a depth found
+    behind the surface carves into it once a ray is bounded by it; the median of several views' is
+    tighter and an outlier in one view does not move it.
+
+    Args:
+        depth: (N, H, W) camera z mm, nan where none (e.g. :func:`agreeing_depths`).
+        K: (N, 3, 3). cam_from_world: (N, 4, 4) mm.
+        max_deg, centre: only views whose direction to ``centre`` (world mm) is within ``max_deg`` of
+            this view's are compared (None: all views).
+    Returns:
+        (fused (N, H, W) mm, nan where none or dropped; views (N, H, W) int, the observations fused).
+    """
+    N, H, W = depth.shape
+    pts, owner = [], []
+    for j in range(N):
+        vs, us = np.nonzero(np.isfinite(depth[j]))
+        z = depth[j, vs, us]
+        Xc = np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K[j]).T * z[:, None]
+        wfc = np.linalg.inv(cam_from_world[j])
+        pts.append(Xc @ wfc[:3, :3].T + wfc[:3, 3])
+        owner.append(np.full(len(z), j, np.int64))
+    X = torch.as_tensor(np.concatenate(pts))  # (M, 3) world mm, float64
+    own = torch.as_tensor(np.concatenate(owner))
+    near = np.ones((N, N), bool)
+    if centre is not None and max_deg < 180.0:
+        C = -np.einsum("nji,nj->ni", cam_from_world[:, :3, :3], cam_from_world[:, :3, 3])
+        d = C - np.asarray(centre, np.float64)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        near = np.degrees(np.arccos(np.clip(d @ d.T, -1.0, 1.0))) <= max_deg
+    out = depth.copy()
+    count = np.isfinite(depth).astype(np.int32)
+    for i in range(N):
+        di = torch.as_tensor(depth[i]).reshape(-1)
+        others = torch.as_tensor(near[i])[own] & (own != i)
+        if not torch.isfinite(di).any() or not others.any():
+            continue
+        Xo, oo = X[others], own[others]
+        p = Xo @ torch.as_tensor(cam_from_world[i, :3, :3]).T + torch.as_tensor(cam_from_world[i, :3, 3])
+        uvw = p @ torch.as_tensor(K[i]).T
+        z = p[:, 2]
+        ok = z > 1e-6
+        u = torch.round(uvw[:, 0] / z.clamp_min(1e-6))
+        v = torch.round(uvw[:, 1] / z.clamp_min(1e-6))
+        ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        has = torch.isfinite(di)
+        # only the pixels with a depth of their own are compared: the others' points elsewhere are dropped
+        pos = torch.full((H * W,), -1, dtype=torch.long)
+        pos[has] = torch.arange(int(has.sum()))
+        q = pos[(v[ok] * W + u[ok]).long()]
+        keep = q >= 0
+        if not keep.any():
+            continue
+        _, slot = torch.unique(oo[ok][keep], return_inverse=True)
+        n_has = int(has.sum())
+        zmin = torch.full((int(slot.max()) + 1, n_has), math.inf, dtype=torch.float64)
+        zmin.view(-1).scatter_reduce_(0, slot * n_has + q[keep], z[ok][keep], "amin")
+        dh = di[has][None]
+        band = (zmin - dh).abs() <= band_mm
+        n_front = (zmin < dh - band_mm).sum(0)
+        n_band = band.sum(0)
+        obs = torch.cat([dh, torch.where(band, zmin, torch.tensor(math.nan, dtype=zmin.dtype))])
+        fused = torch.nanmedian(obs, 0).values
+        fused[n_front > n_band] = math.nan
+        res = torch.full_like(di, math.nan)
+        res[has] = fused
+        out[i] = res.view(H, W).numpy()
+        cnt = torch.zeros(H * W, dtype=torch.int32)
+        cnt[has] = (n_band + 1).to(torch.int32)
+        count[i] = cnt.view(H, W).numpy() * np.isfinite(out[i])
+    return out, count
+
+
 def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndarray, masks: np.ndarray,
                  K: np.ndarray, cam_from_world: np.ndarray, centre: np.ndarray, k: int = 4,
                  step_mm: float = 1.0, win: int = 7, blur_px: float = 1.0, min_ncc: float = 0.7,
                  min_gap: float = 0.1, min_texture: float = 0.001,
-                 agree_mm: float = 2.0, min_free: int = 2, margin_vox: float = 1.0,
+                 agree_mm: float = 2.0, fuse_mm: float | None = 3.0, fuse_deg: float = 60.0,
+                 min_free: int = 2, margin_vox: float = 1.0,
                  board_z_mm: float | None = None) -> tuple[np.ndarray, StereoStats]:
     """Carve the voxels of ``solid`` that stereo depth shows to be empty (see the module docstring).
 
@@ -258,6 +340,8 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
             noise or a sensor's lowers every window's NCC (most depths then fail ``min_ncc`` and
             ``min_gap``); blurred, the texture coarser than a pixel still matches.
         min_ncc, min_gap, min_texture, agree_mm: when a depth counts. min_free, margin_vox: when a voxel is carved.
+        fuse_mm, fuse_deg: the kept depths fused with the other views' within ``fuse_deg`` (band ``fuse_mm``,
+            :func:`fuse_depths`; None: the kept depths as they are).
         board_z_mm: world z of the board plane (the object at smaller z): the hull's cone beyond it is
             never seen, so it does not widen the depth search (None: the whole hull).
     Returns:
@@ -282,6 +366,8 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
         depth[i][good] = d[good]
         found.append(int(good.sum()))
     depth = agreeing_depths(depth, K, cam_from_world, nbs, agree_mm)
+    if fuse_mm is not None:
+        depth, _ = fuse_depths(depth, K, cam_from_world, fuse_mm, fuse_deg, centre)
     confirmed = depth
     kept = [int(k) for k in np.isfinite(depth).sum((1, 2))]
     # A voxel is compared with the nearest surface around its pixel (3 x 3): its centre projects up to

@@ -148,13 +148,17 @@ class ReconstructConfig:
     free_margin_mm: float = 2.0
     """Distance in front of a confirmed stereo depth that the free-space term leaves alone (the depth's
     step and agreement tolerance)."""
-    free_px: float = 1.5
-    """How far (px, in x and in y) from a ray's point on the image a confirmed depth bounds the ray
-    (:func:`nerfpose.reconstruct.stereo.free_bound`): 1.5, the nearest of the 3 x 3 neighbourhood (safe
-    against a depth found behind the surface, but a few millimetres in front of a wall seen obliquely);
-    1, a ray through a pixel's centre is bounded by that pixel's depth and a sub-pixel ray by the nearest
-    of the four centres around it: opt-in, it opens a mug's cavity much further but carves into thin
-    shells and convex surfaces where stereo errs behind them (figures: RESULTS.md, commit messages)."""
+    free_px: float = 1.0
+    """How far (px, in x and in y) from a ray's point on the image a depth bounds the ray
+    (:func:`nerfpose.reconstruct.stereo.free_bound`): 1, a ray through a pixel's centre is bounded by that
+    pixel's depth and a sub-pixel ray by the nearest of the four centres around it (tight on a wall seen
+    obliquely; safe with the fused depths of ``fuse_mm``); 1.5, the nearest of the 3 x 3 neighbourhood
+    (a few millimetres in front of such a wall: the rule before the depths were fused)."""
+    fuse_mm: float | None = 3.0
+    """Band (mm) within which the other views' stereo points are fused with a view's depth
+    (:func:`nerfpose.reconstruct.stereo.fuse_depths`: the median of them; a depth that more views see
+    a surface in front of is dropped), for the carving and the free-space term. None: each view's
+    confirmed depths as they are, noisier and sometimes behind the surface (then use ``free_px=1.5``)."""
     carve_views: int = 100
     """Views (evenly spaced; all of them in a capture of up to this many) that ``photo_carve`` and
     ``stereo_carve`` compare, and so the views whose rays the free-space term bounds (their time grows
@@ -329,7 +333,8 @@ class Reconstructor:
 
             sel = np.unique(np.linspace(0, N - 1, min(N, cfg.carve_views)).round().astype(int))
             hull, self.stereo_stats = stereo_carve(hull, hlo, hhi, scene.rgb[sel], scene.mask[sel], K[sel], T[sel],
-                                                   centre_w, board_z_mm=cfg.board_clip_mm)
+                                                   centre_w, board_z_mm=cfg.board_clip_mm,
+                                                   fuse_mm=cfg.fuse_mm)
             self._stereo_views = sel
         if cfg.board_clip_mm is not None:
             # Never observed: the hull's cone under the object, below the board plane.

@@ -18,6 +18,7 @@ from test_photo_carve import _inside, cup_regions, hull_scene  # noqa: E402
 from nerfpose.reconstruct.stereo import (  # noqa: E402
     _box,
     agreeing_depths,
+    fuse_depths,
     matching_images,
     stereo_carve,
     sweep_depth,
@@ -83,6 +84,34 @@ def test_sweep_finds_a_textured_plane_and_neighbours_confirm_it():
     kept = agreeing_depths(depth, K, T, nbs, agree_mm=2.0)
     assert np.isfinite(kept[0]).mean() < 0.05
     assert np.isfinite(kept[1]).mean() > 0.5
+
+
+def test_fusion_averages_the_views_and_drops_a_depth_behind_their_surface():
+    """Six views' depths of a plane with 1 mm of noise each: fused, the noise is well below a view's own;
+    a patch that one view found 6 mm behind the plane is dropped or put back on it (the other views'
+    points lie in front of it), and a patch another view found 6 mm in front (an error in the safe
+    direction) drops none of the first view's true depths."""
+    eyes = [(0, -60, 300), (50, -60, 290), (-50, -55, 295), (0, 20, 300), (40, 10, 300), (-40, 0, 300)]
+    _, K, T, true = _plane_views(eyes)
+    rng = np.random.default_rng(0)
+    depth = true + rng.normal(0.0, 1.0, true.shape)
+    depth[:, :, :4] = np.nan  # some pixels without a depth
+    patch = (slice(30, 40), slice(40, 55))
+    depth[0][patch] += 6.0
+    depth[1][patch] -= 6.0
+    fused, count = fuse_depths(depth, K, T, band_mm=3.0, max_deg=60.0, centre=np.zeros(3))
+    core = np.zeros(true.shape[1:], bool)
+    core[8:-8, 8:-8] = True
+    rest = core.copy()
+    rest[patch] = False
+    err_raw = np.abs(depth - true)[:, rest]
+    err = np.abs(fused - true)[:, rest]
+    assert np.nanmedian(err) < 0.6 * np.nanmedian(err_raw), (np.nanmedian(err), np.nanmedian(err_raw))
+    assert np.isfinite(fused[:, rest]).mean() > 0.95  # true depths stay
+    assert np.median(count[:, rest]) >= 4
+    bad = fused[0][patch] - true[0][patch]
+    assert (np.isnan(bad) | (np.abs(bad) < 1.5)).mean() > 0.95, np.nanmedian(bad)
+    assert np.isnan(fused[:, :, :4]).all()
 
 
 def test_blur_keeps_the_depths_of_a_noisy_low_contrast_texture():
@@ -219,8 +248,8 @@ def test_free_bound_is_the_nearest_depth_of_the_rays_own_stencil():
 
 
 def test_fit_bounds_each_ray_by_its_own_pixels_depth(tmp_path):
-    """With ``free_px=1`` the fit's free-space distance of a pixel-centred ray is its own pixel's confirmed
-    depth (along the ray, less the margin), with the default 1.5 the nearest of its 3 x 3 neighbourhood;
+    """With ``free_px=1`` (the default) the fit's free-space distance of a pixel-centred ray is its own pixel's
+    fused depth (along the ray, less the margin), with 1.5 the nearest of its 3 x 3 neighbourhood;
     a view without depths has none (-inf)."""
     from scenegen import make_scene
 
@@ -234,7 +263,7 @@ def test_fit_bounds_each_ray_by_its_own_pixels_depth(tmp_path):
     rec = Reconstructor(load_scene(tmp_path / "cup"), cfg)
     idx = torch.arange(len(rec.pool_frame))
     t = rec._free_t(idx, None, 1)
-    rec.cfg.free_px = 1.5  # the default: the nearest of the 3 x 3 neighbourhood, never behind the own depth
+    rec.cfg.free_px = 1.5  # the nearest of the 3 x 3 neighbourhood, never behind the own depth
     t3 = rec._free_t(idx, None, 1)
     assert (t3 <= t).all() and (t3 < t - 0.5).any()
     fr, uv = rec.pool_frame.numpy(), rec.pool_uv.numpy().astype(int)

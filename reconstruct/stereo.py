@@ -8,13 +8,16 @@ of the surface is empty, whatever colour it would have: this carves a cavity see
 over a floor of one colour, which per-voxel colour agreement (:mod:`nerfpose.reconstruct.carve`)
 cannot, as its voxel centres land on nearby points of the same colour.
 
-Three rules keep it safe (why: reconstruct/design.md):
+Four rules keep it safe (why: reconstruct/design.md):
 
 * A depth counts only where the match is good (``min_ncc``, the best two of the neighbours, so a
   neighbour that sees something else in front does not veto it) and unique (``min_gap`` above the best
   match elsewhere on the ray), the reference patch has texture (``min_texture``), its window lies in
   the mask, and another view's depth map agrees with it in 3D (``agree_mm``): a repeated pattern, a
   smooth colour ramp or a textureless wall gives no depth rather than a wrong one.
+* The kept depths are fused across the views (:func:`fuse_depths`): a pixel's depth becomes the median
+  of the other views' points on the same surface, and one that lies behind a surface more views see is
+  dropped, so a single view's error behind the surface neither carves nor bounds a ray.
 * A voxel is carved only when at least ``min_free`` views see through it to a surface behind, and more
   views see it empty than see it as the surface (a wrong depth in one view does not carve).
 * ``margin_vox`` voxels in front of every surface stay: a voxel whose centre lies within a voxel of

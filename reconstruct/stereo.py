@@ -136,7 +136,7 @@ def matching_images(rgb: np.ndarray, blur_px: float = 1.0) -> np.ndarray:
 
 def sweep_depth(i: int, neighbours: list[int], img: np.ndarray, mask: np.ndarray, K: np.ndarray,
                 cam_from_world: np.ndarray, front: np.ndarray, back: np.ndarray, step_mm: float = 1.0,
-                win: int = 5, max_steps: int = 200, unique_mm: float = 4.0
+                win: int = 5, max_steps: int = 200, unique_mm: float = 4.0, second_out: dict | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Plane-sweep depth of view ``i``'s masked pixels between the hull's ``front`` and ``back``.
 
@@ -152,7 +152,9 @@ def sweep_depth(i: int, neighbours: list[int], img: np.ndarray, mask: np.ndarray
     Returns:
         (depth mm, score in [-1, 1], gap = score minus the best score farther than ``unique_mm`` from
         the depth, texture = the window's colour variance), each (H, W); depth is nan
-        off the hull and where the window leaves the mask.
+        off the hull and where the window leaves the mask. With ``second_out`` (a dict), its "depth" and
+        "score" are set to that other peak's (H, W) (nan / -1 where none): an ambiguous pixel's second
+        hypothesis, which :func:`supported_peaks` may take when the other views' points support it.
     """
     H, W = mask.shape
     depth = np.full((H, W), np.nan)
@@ -208,8 +210,14 @@ def sweep_depth(i: int, neighbours: list[int], img: np.ndarray, mask: np.ndarray
     low = torch.full_like(s[:1], -1.0)
     peak = (s >= torch.cat([low, s[:-1]])) & (s >= torch.cat([s[1:], low]))
     far = (torch.arange(n)[:, None, None] - k_best[None]).abs() * step_mm > unique_mm
-    second = torch.where(peak & far, s, torch.tensor(-1.0)).max(0).values
+    second, k_second = torch.where(peak & far, s, torch.tensor(-1.0)).max(0)
     d = fr + k_best.numpy().astype(np.float64) * step_mm
+    if second_out is not None:
+        d2 = np.full((H, W), np.nan)
+        s2 = np.full((H, W), -1.0)
+        d2[v0:v1, u0:u1][sub] = (fr + k_second.numpy().astype(np.float64) * step_mm)[sub]
+        s2[v0:v1, u0:u1][sub] = second.numpy()[sub]
+        second_out.update(depth=d2, score=s2)
     depth[v0:v1, u0:u1][sub] = d[sub]
     score[v0:v1, u0:u1][sub] = best.numpy()[sub]
     gap[v0:v1, u0:u1][sub] = (best - second).numpy()[sub]
@@ -244,6 +252,67 @@ def agreeing_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray
     return out
 
 
+class _Points:
+    """The depth maps' points in world mm, by view, and the views near each view (direction to ``centre``
+    within ``max_deg``): what :func:`fuse_depths` and :func:`supported_peaks` project into a view."""
+
+    def __init__(self, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, max_deg: float,
+                 centre: np.ndarray | None):
+        N = len(depth)
+        pts, owner = [], []
+        for j in range(N):
+            vs, us = np.nonzero(np.isfinite(depth[j]))
+            z = depth[j, vs, us]
+            Xc = np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K[j]).T * z[:, None]
+            wfc = np.linalg.inv(cam_from_world[j])
+            pts.append(Xc @ wfc[:3, :3].T + wfc[:3, 3])
+            owner.append(np.full(len(z), j, np.int64))
+        self.X = torch.as_tensor(np.concatenate(pts))  # (M, 3) world mm, float64
+        self.own = torch.as_tensor(np.concatenate(owner))
+        self.near = np.ones((N, N), bool)
+        if centre is not None and max_deg < 180.0:
+            C = -np.einsum("nji,nj->ni", cam_from_world[:, :3, :3], cam_from_world[:, :3, 3])
+            d = C - np.asarray(centre, np.float64)
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            self.near = np.degrees(np.arccos(np.clip(d @ d.T, -1.0, 1.0))) <= max_deg
+        self.K, self.T = K, cam_from_world
+
+    def nearest(self, i: int, pixels: torch.Tensor, size: tuple[int, int]) -> torch.Tensor | None:
+        """(views, P) float64: per other near view, the camera-i z (mm) of its nearest point projecting
+        onto each of view i's ``pixels`` ((P,) flat indices v * W + u), +inf where none; None: no point."""
+        W, H = size
+        others = torch.as_tensor(self.near[i])[self.own] & (self.own != i)
+        if not others.any() or len(pixels) == 0:
+            return None
+        T, K = self.T[i], self.K[i]
+        p = self.X[others] @ torch.as_tensor(T[:3, :3]).T + torch.as_tensor(T[:3, 3])
+        uvw = p @ torch.as_tensor(K).T
+        z = p[:, 2]
+        ok = z > 1e-6
+        u = torch.round(uvw[:, 0] / z.clamp_min(1e-6))
+        v = torch.round(uvw[:, 1] / z.clamp_min(1e-6))
+        ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        pos = torch.full((H * W,), -1, dtype=torch.long)
+        pos[pixels] = torch.arange(len(pixels))
+        q = pos[(v[ok] * W + u[ok]).long()]
+        keep = q >= 0
+        if not keep.any():
+            return None
+        _, slot = torch.unique(self.own[others][ok][keep], return_inverse=True)
+        zmin = torch.full((int(slot.max()) + 1, len(pixels)), math.inf, dtype=torch.float64)
+        zmin.view(-1).scatter_reduce_(0, slot * len(pixels) + q[keep], z[ok][keep], "amin")
+        return zmin
+
+
+def _fuse_at(z: torch.Tensor, zmin: torch.Tensor, band_mm: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Depths ``z`` (P,) against the other views' nearest points ``zmin`` (views, P): the median of ``z``
+    and the points within ``band_mm`` of it, the views within the band and the views further in front."""
+    band = (zmin - z[None]).abs() <= band_mm
+    n_front = (zmin < z[None] - band_mm).sum(0)
+    obs = torch.cat([z[None], torch.where(band, zmin, torch.tensor(math.nan, dtype=zmin.dtype))])
+    return torch.nanmedian(obs, 0).values, band.sum(0), n_front
+
+
 def fuse_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, band_mm: float = 3.0,
                 max_deg: float = 60.0, centre: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Each view's depths fused with the other views' (depth-map fusion, Merrell et al. 2007): the
@@ -266,55 +335,16 @@ def fuse_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, ba
         (fused (N, H, W) mm, nan where none or dropped; views (N, H, W) int, the observations fused).
     """
     N, H, W = depth.shape
-    pts, owner = [], []
-    for j in range(N):
-        vs, us = np.nonzero(np.isfinite(depth[j]))
-        z = depth[j, vs, us]
-        Xc = np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K[j]).T * z[:, None]
-        wfc = np.linalg.inv(cam_from_world[j])
-        pts.append(Xc @ wfc[:3, :3].T + wfc[:3, 3])
-        owner.append(np.full(len(z), j, np.int64))
-    X = torch.as_tensor(np.concatenate(pts))  # (M, 3) world mm, float64
-    own = torch.as_tensor(np.concatenate(owner))
-    near = np.ones((N, N), bool)
-    if centre is not None and max_deg < 180.0:
-        C = -np.einsum("nji,nj->ni", cam_from_world[:, :3, :3], cam_from_world[:, :3, 3])
-        d = C - np.asarray(centre, np.float64)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        near = np.degrees(np.arccos(np.clip(d @ d.T, -1.0, 1.0))) <= max_deg
+    pts = _Points(depth, K, cam_from_world, max_deg, centre)
     out = depth.copy()
     count = np.isfinite(depth).astype(np.int32)
     for i in range(N):
         di = torch.as_tensor(depth[i]).reshape(-1)
-        others = torch.as_tensor(near[i])[own] & (own != i)
-        if not torch.isfinite(di).any() or not others.any():
-            continue
-        Xo, oo = X[others], own[others]
-        p = Xo @ torch.as_tensor(cam_from_world[i, :3, :3]).T + torch.as_tensor(cam_from_world[i, :3, 3])
-        uvw = p @ torch.as_tensor(K[i]).T
-        z = p[:, 2]
-        ok = z > 1e-6
-        u = torch.round(uvw[:, 0] / z.clamp_min(1e-6))
-        v = torch.round(uvw[:, 1] / z.clamp_min(1e-6))
-        ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
         has = torch.isfinite(di)
-        # only the pixels with a depth of their own are compared: the others' points elsewhere are dropped
-        pos = torch.full((H * W,), -1, dtype=torch.long)
-        pos[has] = torch.arange(int(has.sum()))
-        q = pos[(v[ok] * W + u[ok]).long()]
-        keep = q >= 0
-        if not keep.any():
+        zmin = pts.nearest(i, torch.nonzero(has)[:, 0], (W, H))
+        if zmin is None:
             continue
-        _, slot = torch.unique(oo[ok][keep], return_inverse=True)
-        n_has = int(has.sum())
-        zmin = torch.full((int(slot.max()) + 1, n_has), math.inf, dtype=torch.float64)
-        zmin.view(-1).scatter_reduce_(0, slot * n_has + q[keep], z[ok][keep], "amin")
-        dh = di[has][None]
-        band = (zmin - dh).abs() <= band_mm
-        n_front = (zmin < dh - band_mm).sum(0)
-        n_band = band.sum(0)
-        obs = torch.cat([dh, torch.where(band, zmin, torch.tensor(math.nan, dtype=zmin.dtype))])
-        fused = torch.nanmedian(obs, 0).values
+        fused, n_band, n_front = _fuse_at(di[has], zmin, band_mm)
         fused[n_front > n_band] = math.nan
         res = torch.full_like(di, math.nan)
         res[has] = fused
@@ -325,12 +355,56 @@ def fuse_depths(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, ba
     return out, count
 
 
+def supported_peaks(fused: np.ndarray, candidates: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray,
+                    band_mm: float = 3.0, min_views: int = 2, max_deg: float = 60.0,
+                    centre: np.ndarray | None = None) -> np.ndarray:
+    """Depths for the pixels that have none, from their own photo-consistent hypotheses that the other
+    views' fused points support: of a pixel's ``candidates`` (good matches that failed the uniqueness
+    rule: a window across an occluding edge matches both the edge and the surface behind it), the nearest
+    one that at least ``min_views`` other views put a point on (within ``band_mm``), with fewer views
+    seeing a surface further in front; it takes the fused value (the median, as :func:`fuse_depths`).
+
+    Why: low in a cavity a pixel's window straddles the rim, whose texture gives a second peak, so the
+    uniqueness rule leaves the floor without depths; the views that see that floor unoccluded decide
+    between the pixel's two hypotheses. A hypothesis only counts where the pixel's own window matches at
+    it, so another view's point behind a surface the pixel sees (no match there) adds nothing.
+
+    Args:
+        fused: (N, H, W) camera z mm, nan where none (:func:`fuse_depths`). candidates: (N, C, H, W)
+            camera z mm of each pixel's hypotheses, nan where none. K, cam_from_world: as there.
+    Returns:
+        (N, H, W): ``fused`` with the supported hypotheses added.
+    """
+    N, H, W = fused.shape
+    pts = _Points(fused, K, cam_from_world, max_deg, centre)
+    out = fused.copy()
+    for i in range(N):
+        cand = torch.as_tensor(candidates[i]).reshape(candidates.shape[1], -1)  # (C, HW)
+        want = torch.isfinite(cand).any(0) & ~torch.isfinite(torch.as_tensor(fused[i]).reshape(-1))
+        pix = torch.nonzero(want)[:, 0]
+        zmin = pts.nearest(i, pix, (W, H))
+        if zmin is None:
+            continue
+        best = torch.full((len(pix),), math.inf, dtype=torch.float64)
+        value = torch.full((len(pix),), math.nan, dtype=torch.float64)
+        for c in range(cand.shape[0]):
+            z = cand[c, pix]
+            fz, n_band, n_front = _fuse_at(torch.nan_to_num(z, nan=-1e9), zmin, band_mm)
+            ok = torch.isfinite(z) & (n_band >= min_views) & (n_front < n_band) & (z < best)
+            best = torch.where(ok, z, best)
+            value = torch.where(ok, fz, value)
+        res = torch.as_tensor(out[i]).reshape(-1).clone()
+        res[pix] = torch.where(torch.isfinite(value), value, res[pix])
+        out[i] = res.view(H, W).numpy()
+    return out
+
+
 def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndarray, masks: np.ndarray,
                  K: np.ndarray, cam_from_world: np.ndarray, centre: np.ndarray, k: int = 4,
                  step_mm: float = 1.0, win: int = 7, blur_px: float = 1.0, min_ncc: float = 0.7,
                  min_gap: float = 0.1, min_texture: float = 0.001,
                  agree_mm: float = 2.0, fuse_mm: float | None = 3.0, fuse_deg: float = 60.0,
-                 min_free: int = 2, margin_vox: float = 1.0,
+                 rescue_views: int | None = 2, min_free: int = 2, margin_vox: float = 1.0,
                  board_z_mm: float | None = None) -> tuple[np.ndarray, StereoStats]:
     """Carve the voxels of ``solid`` that stereo depth shows to be empty (see the module docstring).
 
@@ -345,6 +419,9 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
         min_ncc, min_gap, min_texture, agree_mm: when a depth counts. min_free, margin_vox: when a voxel is carved.
         fuse_mm, fuse_deg: the kept depths fused with the other views' within ``fuse_deg`` (band ``fuse_mm``,
             :func:`fuse_depths`; None: the kept depths as they are).
+        rescue_views: with ``fuse_mm``, a pixel without a depth takes its best or second hypothesis
+            (score above ``min_ncc``, textured) where this many other views' fused points support it
+            (:func:`supported_peaks`; None: not).
         board_z_mm: world z of the board plane (the object at smaller z): the hull's cone beyond it is
             never seen, so it does not widen the depth search (None: the whole hull).
     Returns:
@@ -361,16 +438,27 @@ def stereo_carve(solid: np.ndarray, lo: np.ndarray, hi: np.ndarray, rgb: np.ndar
         z_of_layer = lo[2] + np.arange(nz) * vox[2]
         seen[z_of_layer > board_z_mm + vox[2]] = False
     depth = np.full((N, H, W), np.nan)
+    rescue = fuse_mm is not None and rescue_views is not None
+    cand = np.full((N, 2, H, W), np.nan, np.float32) if rescue else None
     found = []
     for i in range(N):
         front, back = hull_depth_bounds(seen, lo, vox, K[i], cam_from_world[i], (W, H))
-        d, s, gap, tex = sweep_depth(i, nbs[i], img, masks[i], K, cam_from_world, front, back, step_mm, win)
+        second: dict = {}
+        d, s, gap, tex = sweep_depth(i, nbs[i], img, masks[i], K, cam_from_world, front, back, step_mm, win,
+                                     second_out=second if rescue else None)
         good = (s > min_ncc) & (gap > min_gap) & (tex > min_texture)
         depth[i][good] = d[good]
         found.append(int(good.sum()))
+        if rescue:
+            ambiguous = ~good & (tex > min_texture)
+            cand[i, 0][ambiguous & (s > min_ncc)] = d[ambiguous & (s > min_ncc)]
+            two = ambiguous & (second["score"] > min_ncc)
+            cand[i, 1][two] = second["depth"][two]
     depth = agreeing_depths(depth, K, cam_from_world, nbs, agree_mm)
     if fuse_mm is not None:
         depth, _ = fuse_depths(depth, K, cam_from_world, fuse_mm, fuse_deg, centre)
+    if rescue:
+        depth = supported_peaks(depth, cand, K, cam_from_world, fuse_mm, rescue_views, fuse_deg, centre)
     confirmed = depth
     kept = [int(k) for k in np.isfinite(depth).sum((1, 2))]
     # A voxel is compared with the nearest surface around its pixel (3 x 3): its centre projects up to

@@ -20,6 +20,7 @@ from nerfpose.reconstruct.stereo import (  # noqa: E402
     agreeing_depths,
     fuse_depths,
     matching_images,
+    supported_peaks,
     stereo_carve,
     sweep_depth,
     view_neighbours,
@@ -112,6 +113,35 @@ def test_fusion_averages_the_views_and_drops_a_depth_behind_their_surface():
     bad = fused[0][patch] - true[0][patch]
     assert (np.isnan(bad) | (np.abs(bad) < 1.5)).mean() > 0.95, np.nanmedian(bad)
     assert np.isnan(fused[:, :, :4]).all()
+
+
+def test_a_pixel_without_a_depth_takes_the_hypothesis_the_other_views_see():
+    """View 0 has no depth of its own; its two hypotheses per pixel are a wrong one 20 mm in front (the
+    rim an occluding edge's window matched) and the plane. The other views' points lie on the plane, so
+    the plane is taken; a pixel whose only hypothesis lies 20 mm behind the plane (behind what the others
+    see) or in front of it (nothing there) gets none, and one view's support is not enough."""
+    eyes = [(0, -60, 300), (50, -60, 290), (-50, -55, 295), (0, 20, 300), (40, 10, 300), (-40, 0, 300)]
+    _, K, T, true = _plane_views(eyes)
+    fused = true.copy()
+    fused[0] = np.nan
+    N, H, W = true.shape
+    cand = np.full((N, 2, H, W), np.nan)
+    cand[0, 0] = true[0] - 20.0
+    cand[0, 1] = true[0]
+    cand[0, 1, :, :20] = true[0][:, :20] + 20.0  # only a hypothesis behind the plane
+    cand[0, 0, :, 70:] = np.nan  # only the wrong one in front
+    cand[0, 1, :, 70:] = np.nan
+    cand[0, 0, :, 70:] = true[0][:, 70:] - 20.0
+    got = supported_peaks(fused, cand, K, T, band_mm=3.0, min_views=2, max_deg=60.0, centre=np.zeros(3))
+    core = np.zeros((H, W), bool)
+    core[8:-8, 24:66] = True
+    assert np.isfinite(got[0][core]).mean() > 0.95
+    assert np.nanmax(np.abs(got[0][core] - true[0][core])) < 0.5
+    assert np.isnan(got[0][:, :20]).all() and np.isnan(got[0][:, 70:]).all()
+    assert np.array_equal(got[1:], fused[1:])
+    one = np.full_like(fused, np.nan)
+    one[0], one[1] = np.nan, true[1]
+    assert np.isnan(supported_peaks(one, cand, K, T, 3.0, 2, 60.0, np.zeros(3))[0]).all()
 
 
 def test_blur_keeps_the_depths_of_a_noisy_low_contrast_texture():

@@ -161,6 +161,8 @@ def sweep_depth(i: int, neighbours: list[int], img: np.ndarray, mask: np.ndarray
     score = np.full((H, W), -1.0)
     gap = np.zeros((H, W))
     texture = np.zeros((H, W))
+    if second_out is not None:
+        second_out.update(depth=np.full((H, W), np.nan), score=np.full((H, W), -1.0))
     # only pixels whose whole window lies in the mask: a window across the outline matches the
     # background behind it as well as the object
     inner = -F.max_pool2d(-torch.as_tensor(mask, dtype=torch.float32)[None, None], win, 1, win // 2)[0, 0]
@@ -213,11 +215,10 @@ def sweep_depth(i: int, neighbours: list[int], img: np.ndarray, mask: np.ndarray
     second, k_second = torch.where(peak & far, s, torch.tensor(-1.0)).max(0)
     d = fr + k_best.numpy().astype(np.float64) * step_mm
     if second_out is not None:
-        d2 = np.full((H, W), np.nan)
-        s2 = np.full((H, W), -1.0)
-        d2[v0:v1, u0:u1][sub] = (fr + k_second.numpy().astype(np.float64) * step_mm)[sub]
-        s2[v0:v1, u0:u1][sub] = second.numpy()[sub]
-        second_out.update(depth=d2, score=s2)
+        d2, s2 = second_out["depth"], second_out["score"]
+        exists = sub & (second.numpy() > -1.0)  # -1: no other peak far enough along the ray
+        d2[v0:v1, u0:u1][exists] = (fr + k_second.numpy().astype(np.float64) * step_mm)[exists]
+        s2[v0:v1, u0:u1][exists] = second.numpy()[exists]
     depth[v0:v1, u0:u1][sub] = d[sub]
     score[v0:v1, u0:u1][sub] = best.numpy()[sub]
     gap[v0:v1, u0:u1][sub] = (best - second).numpy()[sub]

@@ -80,6 +80,14 @@ def test_sweep_finds_a_textured_plane_and_neighbours_confirm_it():
         assert np.median(err) < 1.0, np.median(err)
         assert np.median(score[core]) > 0.9
         depth[i] = d
+    # the second hypothesis: none where the window leaves the mask (here: an empty mask), else a depth
+    # at least unique_mm from the best one where a second peak exists
+    for m, want_any in ((np.zeros((H, W), bool), False), (np.ones((H, W), bool), True)):
+        second = {}
+        d, *_ = sweep_depth(0, nbs[0], img, m, K, T, true[0] - 25.0, true[0] + 25.0, second_out=second)
+        assert second["depth"].shape == (H, W) and np.isfinite(second["depth"]).any() == want_any
+        ok = np.isfinite(second["depth"])
+        assert (np.abs(second["depth"][ok] - d[ok]) > 4.0).all()
     # a wrong depth (the plane pushed 20 mm back in view 0) is not confirmed by the others
     depth[0] += 20.0
     kept = agreeing_depths(depth, K, T, nbs, agree_mm=2.0)

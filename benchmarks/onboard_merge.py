@@ -238,11 +238,9 @@ def main(argv=None) -> int:
             print(table([r], args).split("\n\n")[0], flush=True)
     rows += [json.loads(Path(f).read_text()) for f in args.rows_from]
     text = table(rows, args) + (f" {args.note}" if args.note else "")
-    print(text)
-    if args.record and rows:
-        from results import record
+    from results import report
 
-        record(args.record, text)
+    report(text, args.record if rows else None)
     return 0
 
 

@@ -100,11 +100,9 @@ def main(argv=None) -> int:
               + f". Load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores."
               + (f" {args.note}" if args.note else "")]
     text = "\n".join(lines)
-    print(text)
-    if args.record:
-        from results import record
+    from results import report
 
-        record(args.record, text)
+    report(text, args.record)
     return 0
 
 

@@ -202,11 +202,9 @@ def main(argv=None) -> int:
               + f"; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, this run "
               f"{time.perf_counter() - t0:.0f} s." + (f" {args.note}" if args.note else "")]
     text = "\n".join(lines)
-    print(text)
-    if args.record:
-        from results import record
+    from results import report
 
-        record(args.record, text)
+    report(text, args.record)
     return 0
 
 

@@ -78,6 +78,14 @@ def record(name: str, body: str, command: str | None = None, path: Path | None =
     return path
 
 
+def report(text: str, name: str | None, command: str | None = None) -> None:
+    """Print a benchmark's ``text`` and, with a section ``name`` (its ``--record``), write it there
+    (:func:`record`): the tail every benchmark script ends with."""
+    print(text)
+    if name:
+        record(name, text, command)
+
+
 def record_block(doc: Path, name: str, body: str, command: str | None = None) -> Path:
     """Replace the generated block ``name`` of the document ``doc`` with ``body`` (a Markdown table) and
     a line naming the run (command, date, commit); returns ``doc``.

@@ -26,6 +26,16 @@ def test_sections_replaced_in_place_and_others_kept(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+def test_report_prints_and_records_only_with_a_section_name(tmp_path, monkeypatch, capsys):
+    p = tmp_path / "RESULTS.md"
+    monkeypatch.setattr(results, "RESULTS", p)
+    results.report("| a |\n|---|\n| 1 |", None)
+    assert "| 1 |" in capsys.readouterr().out and not p.exists()
+    results.report("| a |\n|---|\n| 2 |", "gamma", command="python g.py")
+    assert "| 2 |" in capsys.readouterr().out
+    assert "<!-- section: gamma -->" in p.read_text() and "| 2 |" in p.read_text()
+
+
 def _load(name: str):
     spec = importlib.util.spec_from_file_location(
         f"bench_{name}", Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")

@@ -20,8 +20,8 @@ from nerfpose.reconstruct.stereo import (  # noqa: E402
     agreeing_depths,
     fuse_depths,
     matching_images,
-    supported_peaks,
     stereo_carve,
+    supported_peaks,
     sweep_depth,
     view_neighbours,
 )
